@@ -1,0 +1,180 @@
+"""Symmetry conventions shared by every part of sb3-symvd (defined here once, imported everywhere).
+
+World and image frames
+    Top-down images are indexed ``obs[..., row, col]``; rows follow world +x and columns world +y
+    (the BulletArm / equi_rl convention). A rotation by ``+theta`` is counter-clockwise seen from
+    above (+z), i.e. it maps world +x onto world +y.
+
+Group actions for an element ``g`` (rotation index ``r``, optional reflection bit ``s``)
+    * ``L_g`` on an image: reflect across the world x axis when ``s = 1`` (flip the columns), then rotate
+      by ``r * 360/k`` degrees about the image centre. For multiples of 90 degrees this is exactly
+      ``torch.rot90(obs, r * k_quarter, dims=(-2, -1))``: ``torch.rot90(obs, 1, dims=(-2, -1))`` is a
+      +90 degree turn of the scene, which maps ``(dx, dy) -> (-dy, dx)``.
+    * ``R_g`` on an action: rotate the planar pair ``(dx, dy)`` by the same angle (after reflecting
+      ``dy -> -dy`` when ``s = 1``); the yaw ``dtheta`` flips sign under a reflection; every other
+      component (gripper ``p``, ``dz``) is left alone.
+
+Regular feature fields (equivariant networks)
+    Field-major channels: channel ``n_rot * f + r`` is rotation ``r`` of field ``f``. The generator acts on
+    a regular field by turning its spatial map and shifting ``r -> r + 1`` (e2cnn's ``regular_repr``).
+    A standard-representation field is a channel pair ``(u, v) = (2f, 2f + 1)`` transformed like
+    ``(dx, dy)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+
+
+@dataclass(frozen=True)
+class ActionLayout:
+    """Which action component is which.
+
+    :param names: one name per action dimension, in order.
+    :param planar: indices of the world-frame planar translation ``(dx, dy)``.
+    :param yaw: index of the rotation about +z (flips sign under reflections), or ``None``.
+    """
+
+    names: tuple[str, ...] = ("p", "dx", "dy", "dz", "dtheta")
+    planar: tuple[int, int] = (1, 2)
+    yaw: int | None = 4
+
+    def __post_init__(self) -> None:
+        dim = len(self.names)
+        used = [*self.planar] + ([] if self.yaw is None else [self.yaw])
+        if len(set(used)) != len(used) or not all(0 <= i < dim for i in used):
+            raise ValueError(
+                f"ActionLayout {self.names}: planar {self.planar} and yaw {self.yaw} must be distinct "
+                f"indices in [0, {dim})"
+            )
+
+    @property
+    def dim(self) -> int:
+        return len(self.names)
+
+
+#: The BulletArm action layout ``[p, dx, dy, dz, dtheta]`` used by every environment of this package.
+BULLETARM_LAYOUT = ActionLayout()
+GRIPPER, DX, DY, DZ, DTHETA = range(5)
+
+
+class GroupElement(NamedTuple):
+    """``rotation`` in ``[0, n_rotations)`` (multiples of ``360/n_rotations`` degrees), ``reflection`` in {0, 1}."""
+
+    rotation: int
+    reflection: int = 0
+
+
+class SymmetryGroup:
+    """A planar rotation group ``C_k`` (``reflections=False``) or dihedral group ``D_k`` acting on images and actions.
+
+    :param n_rotations: ``k``, the number of rotations (4 by default).
+    :param reflections: include the reflection across the world x axis (``D_k``).
+    :param layout: the action layout the group acts on.
+    """
+
+    def __init__(self, n_rotations: int = 4, reflections: bool = False, layout: ActionLayout = BULLETARM_LAYOUT):
+        if n_rotations < 1:
+            raise ValueError(f"n_rotations must be >= 1, got {n_rotations}")
+        self.n_rotations = n_rotations
+        self.reflections = reflections
+        self.layout = layout
+
+    @property
+    def name(self) -> str:
+        return f"{'D' if self.reflections else 'C'}{self.n_rotations}"
+
+    def __repr__(self) -> str:
+        return f"SymmetryGroup({self.name}, layout={self.layout.names})"
+
+    @property
+    def elements(self) -> list[GroupElement]:
+        """All elements, rotations first: ``(0,0), (1,0), ..., (k-1,0)[, (0,1), ..., (k-1,1)]``."""
+        flips = (0, 1) if self.reflections else (0,)
+        return [GroupElement(r, s) for s in flips for r in range(self.n_rotations)]
+
+    @property
+    def order(self) -> int:
+        return len(self.elements)
+
+    def angle(self, g: GroupElement) -> float:
+        """Rotation angle of ``g`` in radians (counter-clockwise seen from +z)."""
+        return 2.0 * math.pi * g.rotation / self.n_rotations
+
+    # ----------------------------------------------------------------------------------------- actions
+    def action_matrix(self, g: GroupElement) -> np.ndarray:
+        """The matrix ``R_g`` of shape ``(d, d)`` acting on column action vectors."""
+        d = self.layout.dim
+        mat = np.eye(d)
+        ix, iy = self.layout.planar
+        c, s = math.cos(self.angle(g)), math.sin(self.angle(g))
+        rot = np.array([[c, -s], [s, c]])
+        flip = np.diag([1.0, -1.0]) if g.reflection else np.eye(2)
+        planar = rot @ flip
+        planar[np.abs(planar) < 1e-12] = 0.0
+        mat[np.ix_([ix, iy], [ix, iy])] = planar
+        if g.reflection and self.layout.yaw is not None:
+            mat[self.layout.yaw, self.layout.yaw] = -1.0
+        return mat
+
+    def transform_action(self, action: np.ndarray | th.Tensor, g: GroupElement) -> np.ndarray | th.Tensor:
+        """``R_g(a)`` for actions of shape ``(..., d)``; returns the same array type."""
+        mat = self.action_matrix(g)
+        if isinstance(action, th.Tensor):
+            return action @ th.as_tensor(mat.T, dtype=action.dtype, device=action.device)
+        return np.asarray(action) @ mat.T.astype(np.asarray(action).dtype, copy=False)
+
+    def projector(self) -> np.ndarray:
+        """The group-averaging projector ``P = mean_g R_g``, shape ``(d, d)``."""
+        return np.mean([self.action_matrix(g) for g in self.elements], axis=0)
+
+    def invariant_mask(self) -> np.ndarray:
+        """``m_i = 1`` iff ``(P a)_i = a_i`` for every ``a`` (row ``i`` of ``P`` is ``e_i``); float32 ``(d,)``."""
+        proj = self.projector()
+        eye = np.eye(self.layout.dim)
+        return np.all(np.isclose(proj, eye, atol=1e-9), axis=1).astype(np.float32)
+
+    # ------------------------------------------------------------------------------------------ images
+    def transform_image(self, obs: th.Tensor, g: GroupElement) -> th.Tensor:
+        """``L_g`` on images of shape ``(..., H, W)`` (rows world +x, columns world +y).
+
+        Exact (a pixel permutation) for multiples of 90 degrees; bilinear resampling otherwise.
+        """
+        out = th.flip(obs, dims=(-1,)) if g.reflection else obs
+        quarter_turns, remainder = divmod(4 * g.rotation, self.n_rotations)
+        if remainder == 0:
+            return th.rot90(out, quarter_turns % 4, dims=(-2, -1))
+        return _rotate_bilinear(out, self.angle(g))
+
+    def transform_regular(self, features: th.Tensor, g: GroupElement) -> th.Tensor:
+        """Act on regular fields ``(B, n_rot*F, H, W)`` of the rotation subgroup: turn each map by ``g``
+        and shift the rotation index ``r -> r + g``. Only defined for rotations that are multiples of 90 degrees."""
+        if g.reflection:
+            raise ValueError("transform_regular is defined for the rotation subgroup only")
+        batch, channels, height, width = features.shape
+        fields = features.reshape(batch, channels // self.n_rotations, self.n_rotations, height, width)
+        fields = th.roll(self.transform_image(fields, g), shifts=g.rotation, dims=2)
+        return fields.reshape(batch, channels, height, width)
+
+
+def _rotate_bilinear(images: th.Tensor, angle: float) -> th.Tensor:
+    """Rotate ``(..., H, W)`` images counter-clockwise (in world x/y) by ``angle`` radians, zero padding."""
+    lead, (height, width) = images.shape[:-2], images.shape[-2:]
+    flat = images.reshape(-1, 1, height, width)
+    c, s = math.cos(angle), math.sin(angle)
+    # grid_sample's (x, y) are (column, row) = (world y, world x); the output pixel at world p samples R^-1 p.
+    theta = th.tensor([[c, -s, 0.0], [s, c, 0.0]], dtype=flat.dtype, device=flat.device)
+    grid = F.affine_grid(theta.expand(flat.shape[0], 2, 3), list(flat.shape), align_corners=False)
+    return F.grid_sample(flat, grid, mode="bilinear", padding_mode="zeros", align_corners=False).reshape(
+        *lead, height, width
+    )
+
+
+#: The default group of the paper: C4 on the BulletArm layout.
+C4 = SymmetryGroup(4)

@@ -1,0 +1,52 @@
+"""The teacher interface.
+
+A teacher labels the *current* state of every sub-environment of a ``VecEnv`` with an action. Teachers are
+queried at collection time, once per transition (never per gradient step), and may read what the student
+does not see through ``env.env_method`` / ``env.get_attr``: the privileged simulator state for a planner, a
+front-view RGB image and an instruction for a VLA. This works with ``DummyVecEnv`` and ``SubprocVecEnv``.
+
+Units: ``act`` returns actions in the environment's action-space units (what ``env.step`` takes).
+``SymVDSAC`` stores them in the replay buffer scaled to [-1, 1] with ``policy.scale_action``, exactly like
+SB3 stores the agent's own actions. For the environments of this package both are the same [-1, 1] box.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+
+class Teacher(ABC):
+    """Base class of every teacher."""
+
+    #: A short human-readable name, used in logs and error messages.
+    name: str = "teacher"
+
+    @abstractmethod
+    def act(self, env: VecEnv, observations: np.ndarray) -> np.ndarray:
+        """Actions for the current states of all sub-envs of ``env``.
+
+        :param env: the vectorised environment, positioned at the states that ``observations`` show.
+        :param observations: the student's observations of those states, shape ``(n_envs, *obs_shape)``.
+        :return: actions in action-space units, shape ``(n_envs, action_dim)``.
+        """
+
+    def reset(self, env_indices: np.ndarray) -> None:
+        """Called when the episodes of ``env_indices`` have ended (their current state is a fresh reset).
+
+        Stateful teachers (e.g. one consuming a VLA's action chunk) drop their per-env state here.
+        """
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r})"
+
+
+class PlannerTeacher(Teacher):
+    """The scripted expert of each environment (``env.unwrapped.planner_action()``, privileged state)."""
+
+    name = "planner"
+
+    def act(self, env: VecEnv, observations: np.ndarray) -> np.ndarray:
+        return np.stack(env.env_method("planner_action")).astype(np.float32)
