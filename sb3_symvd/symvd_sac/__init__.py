@@ -1,0 +1,1 @@
+"""SymVDSAC: SAC with (symmetric) teacher distillation; filled in by the SymVDSAC owner."""
