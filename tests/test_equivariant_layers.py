@@ -1,0 +1,119 @@
+"""Exact C4 equivariance of every regular-representation layer, and the eval-mode filter cache."""
+
+import pytest
+import torch as th
+from torch import nn
+
+from sb3_symvd.common.equivariant import (
+    GroupConv,
+    GroupPool,
+    LiftingConv,
+    RegularLinear,
+    RegularToStandard,
+    RegularToTrivial,
+    StandardTrivialToRegular,
+)
+from sb3_symvd.symmetry import BULLETARM_LAYOUT, C4, ActionLayout, SymmetryGroup
+
+ATOL = 1e-5
+ROTATIONS = C4.elements
+PLANAR = SymmetryGroup(4, layout=ActionLayout(names=("u", "v"), planar=(0, 1), yaw=None))
+
+
+def rotate_standard(pairs: th.Tensor, g) -> th.Tensor:
+    """Standard fields ``(B, 2F)`` as (dx, dy) pairs, rotated with the symmetry module's ``R_g``."""
+    return PLANAR.transform_action(pairs.reshape(pairs.shape[0], -1, 2), g).reshape(pairs.shape)
+
+
+def regular_vector(x: th.Tensor, g) -> th.Tensor:
+    """``transform_regular`` on feature vectors ``(B, 4F)`` (1x1 maps)."""
+    return C4.transform_regular(x[..., None, None], g)[..., 0, 0]
+
+
+@pytest.mark.parametrize("g", ROTATIONS, ids=str)
+@pytest.mark.parametrize("kernel, stride, padding, side", [(3, 1, 1, 12), (3, 1, 0, 11), (8, 4, 0, 64), (3, 2, 0, 15)])
+def test_lifting_and_group_conv(g, kernel, stride, padding, side):
+    lift = LiftingConv(2, 3, kernel, stride, padding)
+    conv = GroupConv(3, 2, kernel, 1, kernel // 2)
+    x = th.randn(2, 2, side, side)
+    y = lift(x)
+    assert y.shape[1] == 12
+    assert th.allclose(lift(C4.transform_image(x, g)), C4.transform_regular(y, g), atol=ATOL)
+    z = conv(y)
+    assert th.allclose(conv(C4.transform_regular(y, g)), C4.transform_regular(z, g), atol=ATOL)
+
+
+@pytest.mark.parametrize("g", ROTATIONS, ids=str)
+def test_pooling_and_pointwise_are_equivariant(g):
+    y = th.randn(2, 8, 6, 6)
+    assert th.allclose(GroupPool()(C4.transform_regular(y, g)), C4.transform_image(GroupPool()(y), g))
+    for layer in (nn.MaxPool2d(2), nn.ReLU()):
+        assert th.allclose(layer(C4.transform_regular(y, g)), C4.transform_regular(layer(y), g))
+
+
+@pytest.mark.parametrize("g", ROTATIONS, ids=str)
+def test_vector_maps(g):
+    x = th.randn(5, 4 * 3)
+    lin, std, triv = RegularLinear(3, 2), RegularToStandard(3, 2), RegularToTrivial(3, 4)
+    xg = regular_vector(x, g)
+    assert th.allclose(lin(xg), regular_vector(lin(x), g), atol=ATOL)
+    assert th.allclose(std(xg), rotate_standard(std(x), g), atol=ATOL)
+    assert th.allclose(triv(xg), triv(x), atol=ATOL)
+    a = th.randn(5, 5)
+    lift = StandardTrivialToRegular(5, BULLETARM_LAYOUT.planar, 3)
+    assert th.allclose(lift(C4.transform_action(a, g)), regular_vector(lift(a), g), atol=ATOL)
+
+
+class UnturnedGroupConv(GroupConv):
+    """A broken expansion: shifts the rotation index but forgets to turn the kernels."""
+
+    def expand(self) -> th.Tensor:
+        w = th.stack([th.roll(self.weight, shifts=r, dims=2) for r in range(4)], dim=1)
+        return w.reshape(4 * self.out_fields, 4 * self.in_fields, self.kernel_size, self.kernel_size)
+
+
+def test_a_broken_filter_expansion_is_caught():
+    """The equivariance check above can fail: kernels that are not turned with the rotation index break it."""
+    y, g = th.randn(1, 8, 7, 7), ROTATIONS[1]
+    errors = []
+    for conv in (GroupConv(2, 2, 3, 1, 1), UnturnedGroupConv(2, 2, 3, 1, 1)):
+        errors.append((conv(C4.transform_regular(y, g)) - C4.transform_regular(conv(y), g)).abs().max())
+    assert errors[0] < ATOL and errors[1] > 1e-2
+
+
+def test_standard_and_regular_maps_have_all_free_parameters():
+    """Hom(regular, standard) has dimension 2 per field; every output depends on both parameters."""
+    std = RegularToStandard(1, 1)
+    assert std.weight.numel() == 2 and std.expand().shape == (2, 4)
+    assert th.linalg.matrix_rank(std.expand()) == 2
+
+
+def test_eval_cache_is_reused_and_invalidated():
+    conv = GroupConv(2, 3, 3, 1, 1)
+    x = th.randn(1, 8, 5, 5)
+    conv.eval()
+    with th.no_grad():
+        first = conv(x)
+        cached = conv.weight_full()
+        assert conv.weight_full() is cached  # reused while parameters are unchanged
+    optimizer = th.optim.SGD(conv.parameters(), lr=0.1)
+    conv.train()
+    conv(x).square().sum().backward()
+    optimizer.step()
+    conv.eval()
+    with th.no_grad():
+        second = conv(x)
+        fresh = nn.functional.conv2d(x, conv.expand(), conv.bias.repeat_interleave(4), padding=1)
+    assert not th.allclose(first, second)
+    assert th.allclose(second, fresh)
+    # load_state_dict (an in-place copy) invalidates as well
+    other = GroupConv(2, 3, 3, 1, 1)
+    conv.load_state_dict(other.state_dict())
+    with th.no_grad():
+        assert th.allclose(conv(x), other(x))
+
+
+def test_eval_mode_keeps_gradients_when_asked():
+    conv = GroupConv(1, 1, 3, 1, 1).eval()
+    conv(th.randn(1, 4, 5, 5)).sum().backward()
+    assert conv.weight.grad is not None and conv.weight.grad.abs().sum() > 0
