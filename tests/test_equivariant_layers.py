@@ -113,6 +113,20 @@ def test_eval_cache_is_reused_and_invalidated():
         assert th.allclose(conv(x), other(x))
 
 
+def test_eval_cache_sees_writes_through_data():
+    """SB3's polyak_update writes ``target.data`` in place, which does not bump the parameter's version counter."""
+    conv = GroupConv(2, 3, 3, 1, 1).eval()
+    x = th.randn(1, 8, 5, 5)
+    with th.no_grad():
+        first = conv(x)
+        conv.weight.data.mul_(0.5)
+        assert th.allclose(
+            conv(x) - conv.bias.repeat_interleave(4)[:, None, None],
+            0.5 * (first - conv.bias.repeat_interleave(4)[:, None, None]),
+            atol=1e-6,
+        )
+
+
 def test_eval_mode_keeps_gradients_when_asked():
     conv = GroupConv(1, 1, 3, 1, 1).eval()
     conv(th.randn(1, 4, 5, 5)).sum().backward()

@@ -9,8 +9,8 @@ Conventions (those of :mod:`sb3_symvd.symmetry`):
 * a *trivial* (invariant) channel does not change under ``g`` (apart from turning its map).
 
 Every layer stores free parameters for rotation 0 and expands them into a full filter with the group structure on
-each forward pass. In eval mode the expanded filter is cached; the cache is keyed on every parameter's storage and
-version counter, so an optimizer step, ``load_state_dict``, a polyak update or ``.to(device)`` invalidates it.
+each forward pass. In eval mode the expanded filter is cached and checked against a snapshot of the parameter
+values, so an optimizer step, ``load_state_dict``, a polyak update through ``.data`` or ``.to(device)`` invalidates it.
 """
 
 from __future__ import annotations
@@ -38,30 +38,38 @@ def _rotation_stack(vectors: th.Tensor) -> th.Tensor:
 
 
 class ExpandedFilter(nn.Module):
-    """Base for layers whose filter is expanded from free parameters; caches the expansion in eval mode."""
+    """Base for layers whose filter is expanded from free parameters; caches the expansion in eval mode.
+
+    The cache is validated against a snapshot of the parameters' values on every eval forward. Version counters are
+    not enough: SB3's ``polyak_update`` writes through ``param.data``, which bypasses them.
+    """
 
     def __init__(self) -> None:
         super().__init__()
         self._cache: th.Tensor | None = None
-        self._cache_key: tuple | None = None
+        self._snapshot: list[th.Tensor] = []
 
     def expand(self) -> th.Tensor:
         """The full filter built from the free parameters (differentiable)."""
         raise NotImplementedError
 
-    def _parameter_key(self) -> tuple:
-        return tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in self.parameters(recurse=False))
+    def _snapshot_matches(self, params: list[nn.Parameter]) -> bool:
+        return len(params) == len(self._snapshot) and all(
+            s.device == p.device and s.dtype == p.dtype and s.shape == p.shape and th.equal(s, p)
+            for s, p in zip(self._snapshot, params)
+        )
 
     def weight_full(self) -> th.Tensor:
-        """The expanded filter: fresh in train mode or when gradients are wanted, else cached until a parameter
-        changes."""
-        needs_graph = th.is_grad_enabled() and any(p.requires_grad for p in self.parameters(recurse=False))
-        if self.training or needs_graph:
-            self._cache, self._cache_key = None, None
+        """The expanded filter: fresh in train mode or when gradients are wanted, else cached while the parameter
+        values stay the same."""
+        params = list(self.parameters(recurse=False))
+        if self.training or (th.is_grad_enabled() and any(p.requires_grad for p in params)):
+            self._cache, self._snapshot = None, []
             return self.expand()
-        key = self._parameter_key()
-        if self._cache is None or key != self._cache_key:
-            self._cache, self._cache_key = self.expand().detach(), key
+        with th.no_grad():
+            if self._cache is None or not self._snapshot_matches(params):
+                self._snapshot = [p.detach().clone() for p in params]
+                self._cache = self.expand()
         return self._cache
 
 

@@ -1,0 +1,216 @@
+"""EquiCnnPolicy: exact equivariance of the actor's squashed Gaussian and invariance of the twin critic, before and
+after training and after save/load; the eval-mode filter cache under SB3's train/eval toggling; bad inputs."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.env_checker import check_env
+from stable_baselines3.common.torch_layers import NatureCNN
+
+from sb3_symvd.symmetry import DX, DY, ActionLayout
+from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, EquiCnnPolicy
+
+TOL = dict(atol=2e-5, rtol=1e-5)
+TINY = dict(n_hidden=8, encoder="strided")  # 32x32 -> 7 -> 3 -> 1
+SIDE = 32
+
+
+class DotImageEnv(gym.Env):
+    """A dot on a 2-channel ``(2, side, side)`` image (channel 1 is a constant 'holding' bit); the planar action
+    moves the dot (rows = +x, columns = +y) and the reward is minus its distance to the image centre."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, side: int = SIDE, max_steps: int = 8):
+        self.side, self.max_steps = side, max_steps
+        self.observation_space = spaces.Box(0.0, 1.0, (2, side, side), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
+        self._pos = np.zeros(2)
+        self._steps = 0
+
+    def _obs(self) -> np.ndarray:
+        obs = np.zeros(self.observation_space.shape, np.float32)
+        row, col = np.clip(np.round(self._pos), 0, self.side - 1).astype(int)
+        obs[0, row, col] = 1.0
+        obs[1] = float(self._steps % 2)
+        return obs
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._pos = self.np_random.uniform(0, self.side - 1, size=2)
+        self._steps = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self._pos = np.clip(self._pos + 3.0 * np.asarray(action)[[DX, DY]], 0, self.side - 1)
+        self._steps += 1
+        reward = -float(np.linalg.norm(self._pos - (self.side - 1) / 2)) / self.side
+        return self._obs(), reward, False, self._steps >= self.max_steps, {}
+
+
+def make_model(**policy_kwargs) -> SAC:
+    return SAC(
+        EquiCnnPolicy,
+        DotImageEnv(),
+        learning_starts=16,
+        batch_size=8,
+        buffer_size=500,
+        policy_kwargs={**TINY, **policy_kwargs},
+        seed=0,
+        device="cpu",
+    )
+
+
+def assert_equivariant(policy: EquiCnnPolicy, obs: th.Tensor) -> None:
+    """Actor mean, log-std and log-likelihood equivariant; every critic head invariant, for every g in C4."""
+    group = policy.symmetry_group
+    actor, critic = policy.actor, policy.critic
+    with th.no_grad():
+        mean, log_std, _ = actor.get_action_dist_params(obs)
+        actions = th.rand(obs.shape[0], 5) * 1.8 - 0.9
+        log_prob = actor.action_dist.proba_distribution(mean, log_std).log_prob(actions)
+        q_values = critic(obs, actions)
+        for g in group.elements:
+            obs_g, actions_g = group.transform_image(obs, g), group.transform_action(actions, g)
+            mean_g, log_std_g, _ = actor.get_action_dist_params(obs_g)
+            assert th.allclose(mean_g, group.transform_action(mean, g), **TOL), g
+            swapped = log_std.clone()
+            if g.rotation % 2:
+                swapped[:, [DX, DY]] = log_std[:, [DY, DX]]
+            assert th.allclose(log_std_g, swapped, **TOL), g
+            log_prob_g = actor.action_dist.proba_distribution(mean_g, log_std_g).log_prob(actions_g)
+            assert th.allclose(log_prob_g, log_prob, atol=1e-4, rtol=1e-5), g
+            for q, q_g in zip(q_values, critic(obs_g, actions_g)):
+                assert th.allclose(q_g, q, **TOL), g
+
+
+def random_obs(batch: int = 4, side: int = SIDE) -> th.Tensor:
+    return th.rand(batch, 2, side, side)
+
+
+@pytest.mark.parametrize(
+    "policy_kwargs, side",
+    [(TINY, 32), (dict(n_hidden=8, encoder="reference"), 32), (CPU_PRESET_POLICY_KWARGS["cpu"], 64)],
+    ids=["strided32", "reference32", "cpu-preset64"],
+)
+def test_random_weights_are_equivariant(policy_kwargs, side):
+    policy = EquiCnnPolicy(
+        DotImageEnv(side).observation_space, DotImageEnv(side).action_space, lambda _: 1e-3, **policy_kwargs
+    )
+    policy.set_training_mode(False)
+    assert_equivariant(policy, random_obs(side=side))
+    policy.set_training_mode(True)
+    assert_equivariant(policy, random_obs(side=side))
+
+
+def test_paper_size_encoder_shape():
+    """The reference stack at 128x128 and n=64: n/8, n/4, n/2, n, 2n, n, n regular fields, ending at 1x1."""
+    space = spaces.Box(0, 1, (2, 128, 128), np.float32)
+    policy = EquiCnnPolicy(space, DotImageEnv().action_space, lambda _: 1e-3)
+    fields = [m.out_fields for m in policy.actor.features_extractor.cnn if hasattr(m, "out_fields")]
+    assert fields == [8, 16, 32, 64, 128, 64, 64]
+    assert policy.actor.features_dim == 4 * 64
+
+
+def test_learn_then_equivariant_and_save_load(tmp_path):
+    model = make_model()
+    model.learn(40)
+    assert model.policy.actor.optimizer.state, "the optimizer made steps"
+    obs = random_obs()
+    assert_equivariant(model.policy, obs)
+    path = tmp_path / "equi_sac.zip"
+    model.save(path)
+    loaded = SAC.load(path, device="cpu")
+    assert isinstance(loaded.policy, EquiCnnPolicy)
+    assert_equivariant(loaded.policy, obs)
+    model.policy.set_training_mode(False)
+    with th.no_grad():
+        mean, log_std, _ = model.policy.actor.get_action_dist_params(obs)
+        mean_l, log_std_l, _ = loaded.policy.actor.get_action_dist_params(obs)
+        actions = th.zeros(4, 5)
+        assert th.allclose(model.critic_target(obs, actions)[1], loaded.critic_target(obs, actions)[1])
+    assert th.allclose(mean, mean_l) and th.allclose(log_std, log_std_l)
+    single = DotImageEnv().reset(seed=1)[0]
+    assert np.allclose(model.predict(single, deterministic=True)[0], loaded.predict(single, deterministic=True)[0])
+
+
+def test_eval_cache_follows_training_steps():
+    """eval predict -> a gradient step -> eval predict must see the new weights (a stale cache would not)."""
+    model = make_model()
+    model.learn(20)  # fills the buffer past learning_starts
+    obs = DotImageEnv().reset(seed=3)[0]
+    model.policy.set_training_mode(False)
+    before = model.predict(obs, deterministic=True)[0]
+    assert np.array_equal(before, model.predict(obs, deterministic=True)[0])
+    model.train(gradient_steps=3, batch_size=8)
+    model.policy.set_training_mode(False)
+    after = model.predict(obs, deterministic=True)[0]
+    assert not np.allclose(before, after)
+    fresh = EquiCnnPolicy(model.observation_space, model.action_space, lambda _: 1e-3, **TINY)
+    fresh.load_state_dict(model.policy.state_dict())
+    fresh.set_training_mode(False)
+    assert np.allclose(after, fresh.predict(obs, deterministic=True)[0], atol=1e-6)
+
+
+def test_shared_features_extractor_learns_and_stays_equivariant():
+    model = make_model(share_features_extractor=True)
+    assert model.policy.critic.features_extractor is model.policy.actor.features_extractor
+    model.learn(40)
+    assert_equivariant(model.policy, random_obs())
+
+
+def test_symvdsac_alias_learns():
+    from sb3_symvd import SymVDSAC
+
+    env = DotImageEnv()
+    check_env(env)
+    model = SymVDSAC(
+        "EquiCnnPolicy", env, distill="none", learning_starts=16, batch_size=8, buffer_size=200, policy_kwargs=TINY
+    )
+    model.learn(32)
+    assert isinstance(model.policy, EquiCnnPolicy)
+    assert model.policy.symmetry_group.invariant_mask().tolist() == [1.0, 0.0, 0.0, 1.0, 1.0]
+
+
+@pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda():
+    model = SAC(EquiCnnPolicy, DotImageEnv(), learning_starts=16, batch_size=8, policy_kwargs=TINY, device="cuda")
+    model.learn(32)
+    assert_equivariant(model.policy, random_obs().cuda())
+
+
+def test_declared_action_layout():
+    """A 3-d layout [dx, dy, dz] works when declared."""
+    layout = ActionLayout(names=("dx", "dy", "dz"), planar=(0, 1), yaw=None)
+    obs_space = DotImageEnv().observation_space
+    policy = EquiCnnPolicy(obs_space, spaces.Box(-1, 1, (3,), np.float32), lambda _: 1e-3, action_layout=layout, **TINY)
+    mean, _, _ = policy.actor.get_action_dist_params(random_obs())
+    assert mean.shape == (4, 3)
+    assert policy.symmetry_group.invariant_mask().tolist() == [0.0, 0.0, 1.0]
+
+
+@pytest.mark.parametrize(
+    "obs_shape, action_space, kwargs, message",
+    [
+        ((2, 32, 48), spaces.Box(-1, 1, (5,)), TINY, "square"),
+        ((32, 32), spaces.Box(-1, 1, (5,)), TINY, "shape \\(C, H, W\\)"),
+        ((2, 48, 48), spaces.Box(-1, 1, (5,)), TINY, "power of two"),
+        ((2, 40, 40), spaces.Box(-1, 1, (5,)), dict(n_hidden=8), "8 \\* 2\\*\\*L"),
+        ((2, 32, 32), spaces.Box(-1, 1, (4,)), TINY, "shape \\(5,\\)"),
+        ((2, 32, 32), spaces.Discrete(5), TINY, "Box action space"),
+        ((2, 32, 32), spaces.Box(np.array([-1, -1, -0.5, -1, -1]), np.ones(5)), TINY, "planar action bounds"),
+        ((2, 32, 32), spaces.Box(-1, 1, (5,)), dict(TINY, image_size=64), "image_size=64"),
+        ((2, 32, 32), spaces.Box(-1, 1, (5,)), dict(TINY, encoder="resnet"), "unknown encoder"),
+        ((2, 32, 32), spaces.Box(-1, 1, (5,)), dict(TINY, features_extractor_class=NatureCNN), "equivariant"),
+        ((2, 32, 32), spaces.Box(-1, 1, (5,)), dict(TINY, use_sde=True), "gSDE"),
+    ],
+)
+def test_bad_inputs_raise_clear_errors(obs_shape, action_space, kwargs, message):
+    obs_space = spaces.Box(0, 1, obs_shape, np.float32)
+    with pytest.raises(ValueError, match=message):
+        EquiCnnPolicy(obs_space, action_space, lambda _: 1e-3, **kwargs)
