@@ -1,0 +1,168 @@
+"""``python -m sb3_symvd.experiments run|plot|generalisation``: the paper's sweeps, figures and tables.
+
+Examples (one command per figure)::
+
+    python -m sb3_symvd.experiments run --experiment distillation --tasks block_reaching block_pulling --seeds 3
+    python -m sb3_symvd.experiments run --experiment adaptive --tasks block_reaching block_pulling --seeds 3
+    python -m sb3_symvd.experiments generalisation --tasks block_reaching --seeds 3
+    python -m sb3_symvd.experiments plot --results results/cpu/distillation.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from sb3_symvd.experiments.configs import EXPERIMENTS, PRESETS, get_preset
+from sb3_symvd.experiments.plan import collect, collect_final_evals, plan_runs
+from sb3_symvd.experiments.plotting import (
+    generalisation_table,
+    load_results,
+    plot_aggregate,
+    plot_curves,
+    plot_generalisation,
+    results_table,
+)
+from sb3_symvd.experiments.sweep import BACKENDS, sweep
+
+#: Default initial-configuration restriction (training) and its rotation by g (evaluation) for ``generalisation``.
+DEFAULT_SEEN_KWARGS: dict[str, Any] = {"init_sector": 0}
+DEFAULT_ROTATED_KWARGS: dict[str, Any] = {"init_sector": 0, "init_rotation": 1}
+
+
+def parse_overrides(pairs: list[str]) -> dict[str, Any]:
+    """``["total_timesteps=2000", "algo_kwargs.batch_size=32"]`` -> dict, values read as JSON when they parse."""
+    overrides: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set expects KEY=VALUE, got {pair!r}")
+        try:
+            overrides[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            overrides[key] = raw
+    return overrides
+
+
+def _json_dict(text: str) -> dict[str, Any]:
+    value = json.loads(text)
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+    return value
+
+
+def _add_sweep_arguments(parser: argparse.ArgumentParser, default_tasks: list[str]) -> None:
+    parser.add_argument("--tasks", nargs="+", default=default_tasks, help="task names (see configs.TASKS)")
+    parser.add_argument("--configs", nargs="+", default=None, help="configurations (default: the experiment's)")
+    parser.add_argument("--seeds", type=int, default=3, help="number of seeds")
+    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="preset overrides, e.g. total_timesteps=2000 algo_kwargs.batch_size=32",
+    )
+    parser.add_argument("--out", default=None, help="output folder (default: results/<preset>)")
+    parser.add_argument("--backend", choices=BACKENDS, default="local")
+    parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (local backend)")
+    parser.add_argument("--retries", type=int, default=1, help="retries of a failed run")
+    parser.add_argument("--ray-address", default=None, help="Ray cluster address (ray backend; default: local)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m sb3_symvd.experiments", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    run = commands.add_parser("run", help="run an experiment's configurations x tasks x seeds, then plot")
+    run.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="distillation")
+    _add_sweep_arguments(run, ["block_reaching", "block_pulling"])
+
+    plot = commands.add_parser("plot", help="figures and table from a sweep's CSV")
+    plot.add_argument("--results", required=True, help="the tidy CSV written by `run`")
+    plot.add_argument("--out", default=None, help="output prefix (default: the CSV path without .csv)")
+
+    general = commands.add_parser(
+        "generalisation", help="train on restricted initial configurations; evaluate on seen vs rotated ones"
+    )
+    _add_sweep_arguments(general, ["block_reaching"])
+    general.add_argument(
+        "--seen-kwargs",
+        type=_json_dict,
+        default=DEFAULT_SEEN_KWARGS,
+        help="env kwargs restricting the initial configurations (training and 'seen' evaluation)",
+    )
+    general.add_argument(
+        "--rotated-kwargs",
+        type=_json_dict,
+        default=DEFAULT_ROTATED_KWARGS,
+        help="env kwargs of the same restriction rotated by g ('rotated' evaluation)",
+    )
+    return parser
+
+
+def write_figures(frame, prefix: Path, title: str) -> list[Path]:
+    """``<prefix>.png`` (curves), ``<prefix>_aggregate.png`` (IQM) and ``<prefix>.md`` (table)."""
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    written = [plot_curves(frame, prefix.with_suffix(".png"), title=title)]
+    written.append(plot_aggregate(frame, prefix.parent / f"{prefix.name}_aggregate.png"))
+    table = prefix.with_suffix(".md")
+    table.write_text(results_table(frame) + "\n")
+    written.append(table)
+    return written
+
+
+def _sweep_and_collect(args, experiment: str, **plan_kwargs):
+    preset = get_preset(args.preset).with_overrides(parse_overrides(args.overrides))
+    out = Path(args.out or f"results/{args.preset}")
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    specs = plan_runs(experiment, args.tasks, seeds, preset, out, configs=args.configs, **plan_kwargs)
+    report = sweep(
+        specs, backend=args.backend, workers=args.workers, retries=args.retries, ray_address=args.ray_address
+    )
+    print(report.summary())
+    frame = collect(specs)
+    csv_path = out / f"{experiment}.csv"
+    frame.to_csv(csv_path, index=False)
+    print(f"wrote {csv_path} ({len(frame)} rows)")
+    return specs, frame, report, out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "plot":
+        frame = load_results(args.results)
+        prefix = Path(args.out) if args.out else Path(args.results).with_suffix("")
+        for path in write_figures(frame, prefix, title=prefix.name):
+            print(f"wrote {path}")
+        return 0
+    if args.command == "run":
+        specs, frame, report, out = _sweep_and_collect(args, args.experiment)
+        if not frame.empty:
+            for path in write_figures(frame, out / args.experiment, title=args.experiment):
+                print(f"wrote {path}")
+        return 0 if report.ok else 1
+    # generalisation
+    specs, frame, report, out = _sweep_and_collect(
+        args,
+        "generalisation",
+        train_env_kwargs=args.seen_kwargs,
+        final_eval_env_kwargs={"seen": {}, "rotated": {**args.rotated_kwargs}},
+    )
+    final = collect_final_evals(specs)
+    if not final.empty:
+        final.to_csv(out / "generalisation_final.csv", index=False)
+        (out / "generalisation.md").write_text(generalisation_table(final) + "\n")
+        plot_generalisation(final, out / "generalisation.png")
+        print(generalisation_table(final))
+        print(f"wrote {out / 'generalisation_final.csv'}, {out / 'generalisation.md'}, {out / 'generalisation.png'}")
+    return 0 if report.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

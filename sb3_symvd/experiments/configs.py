@@ -1,0 +1,177 @@
+"""The paper's configurations, experiments, tasks and compute presets, defined once.
+
+A *configuration* is one student recipe (policy, distillation loss, lambda schedule); an *experiment* is the set of
+configurations drawn in one figure of the paper; a *preset* fixes the compute-dependent settings (image size, steps,
+network width, buffer) so that the same experiment runs on a 2-core CPU (``cpu``) or at the paper's scale (``paper``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """One student recipe of the paper.
+
+    :param label: the name used in the paper's legends.
+    :param policy: SB3 policy alias (``"CnnPolicy"`` or ``"EquiCnnPolicy"``).
+    :param distill: ``"none"``, ``"naive"`` (all action dims) or ``"symmetric"`` (invariant dims only).
+    :param lambda_schedule: ``"pd"`` (adaptive, eq. adaptive) or ``"constant"`` (lambda = lambda_init).
+    """
+
+    label: str
+    policy: str
+    distill: str
+    lambda_schedule: str = "pd"
+
+    @property
+    def equivariant(self) -> bool:
+        return self.policy == "EquiCnnPolicy"
+
+
+#: The paper's configurations. The naive ones use the same adaptive lambda as SymVD, so that (2) vs (3) vs (4)
+#: differ only in loss and architecture ("all other settings are kept identical"); ``naive_constant`` is the
+#: lambda = 1 baseline of the adaptive-vs-constant ablation.
+CONFIGURATIONS: dict[str, Configuration] = {
+    "sac": Configuration("SAC (NoDistill+NonEqui)", "CnnPolicy", "none"),
+    "naive": Configuration("NaiveDistill+NonEqui", "CnnPolicy", "naive", "pd"),
+    "symvd": Configuration("SymVD (ours)", "EquiCnnPolicy", "symmetric", "pd"),
+    "naive_equi": Configuration("NaiveDistill+Equi", "EquiCnnPolicy", "naive", "pd"),
+    "naive_constant": Configuration("NaiveDistill+NonEqui, constant lambda=1", "CnnPolicy", "naive", "constant"),
+}
+
+#: One figure of the paper each: which configurations it compares.
+EXPERIMENTS: dict[str, tuple[str, ...]] = {
+    "distillation": ("sac", "naive", "symvd", "naive_equi"),  # Fig. "results": lightweight teachers, 4 configs
+    "adaptive": ("naive", "naive_constant"),  # Fig. "adaptive_results": adaptive vs constant lambda on plain SAC
+}
+
+#: Task name -> Gymnasium id (registered by ``sb3_symvd.envs``).
+TASKS: dict[str, str] = {
+    "block_reaching": "symvd/BlockReaching-v0",
+    "block_pulling": "symvd/BlockPulling-v0",
+    "block_pushing": "symvd/BlockPushing-v0",
+    "block_stacking": "symvd/BlockStacking-v0",
+    "drawer_opening": "symvd/DrawerOpening-v0",
+    "block_in_bowl": "symvd/BlockInBowl-v0",
+    "object_picking": "symvd/ObjectPicking-v0",
+}
+
+#: Teacher reward of the paper's lightweight teachers (Appendix table), for reference next to measured ones.
+PAPER_TEACHER_REWARD: dict[str, float] = {
+    "block_pulling": 0.287,
+    "drawer_opening": 0.441,
+    "block_reaching": 0.460,
+    "block_stacking": 0.660,
+    "object_picking": 0.493,
+    "block_pushing": 0.475,
+    "block_in_bowl": 0.514,
+}
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Compute-dependent settings shared by every configuration of a sweep.
+
+    ``algo_kwargs`` go to ``SymVDSAC`` unchanged (SB3 names); ``cnn_policy_kwargs`` / ``equi_policy_kwargs`` are the
+    ``policy_kwargs`` of the non-equivariant and the equivariant student; ``teacher`` is a
+    ``sb3_symvd.teachers.make_teacher`` spec in which ``{task}`` is replaced by the task name.
+    """
+
+    total_timesteps: int
+    eval_freq: int = 500  # env steps between evaluations (paper: every 500 training steps)
+    n_eval_episodes: int = 10
+    n_envs: int = 1
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    algo_kwargs: dict[str, Any] = field(default_factory=dict)
+    cnn_policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    equi_policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    teacher: dict[str, Any] = field(default_factory=lambda: {"kind": "imperfect_planner", "task": "{task}"})
+    n_final_eval_episodes: int = 20  # episodes per split for the generalisation test
+
+    def with_overrides(self, overrides: dict[str, Any]) -> Preset:
+        """A copy with ``overrides`` applied; dotted keys reach into dict fields (``algo_kwargs.batch_size``)."""
+        known = {f.name for f in dataclasses.fields(self)}
+        changes: dict[str, Any] = {}
+        for key, value in overrides.items():
+            head, _, rest = key.partition(".")
+            if head not in known:
+                raise ValueError(f"Unknown preset setting {head!r} in {key!r}; expected one of {sorted(known)}")
+            if rest:
+                current = changes.get(head, getattr(self, head))
+                if not isinstance(current, dict):
+                    raise ValueError(f"Preset setting {head!r} is not a dict, so {key!r} cannot reach into it")
+                changes[head] = {**current, rest: value}
+            else:
+                changes[head] = value
+        return dataclasses.replace(self, **changes)
+
+
+def _paper_preset() -> Preset:
+    """The paper's scale (BulletArm / equi_rl defaults): 128x128 images, 5 envs, 10 evaluation episodes."""
+    return Preset(
+        total_timesteps=20_000,
+        n_envs=5,
+        n_eval_episodes=10,
+        env_kwargs={"obs_size": 128},
+        algo_kwargs={
+            "learning_rate": 1e-3,
+            "batch_size": 64,
+            "buffer_size": 100_000,
+            "gamma": 0.99,
+            "tau": 0.01,
+            "train_freq": 1,
+            "gradient_steps": 1,
+            "learning_starts": 0,
+            "n_demo_episodes": 100,
+        },
+        equi_policy_kwargs={},
+        n_final_eval_episodes=100,
+    )
+
+
+def _cpu_preset() -> Preset:
+    """A 2-core CPU preset: 64x64 images, small encoders, few steps (see README for what it costs)."""
+    return Preset(
+        total_timesteps=3_000,
+        n_envs=1,
+        n_eval_episodes=10,
+        env_kwargs={"obs_size": 64},
+        algo_kwargs={
+            "learning_rate": 1e-3,
+            "batch_size": 64,
+            "buffer_size": 20_000,
+            "gamma": 0.99,
+            "tau": 0.01,
+            "train_freq": 1,
+            "gradient_steps": 1,
+            "learning_starts": 0,
+            "n_demo_episodes": 100,
+        },
+        n_final_eval_episodes=20,
+    )
+
+
+PRESETS = {"paper": _paper_preset, "cpu": _cpu_preset}
+
+
+def get_preset(name: str) -> Preset:
+    """The preset called ``name`` (``"cpu"`` or ``"paper"``)."""
+    if name not in PRESETS:
+        raise ValueError(f"Unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+    return PRESETS[name]()
+
+
+def get_configuration(name: str) -> Configuration:
+    if name not in CONFIGURATIONS:
+        raise ValueError(f"Unknown configuration {name!r}; expected one of {sorted(CONFIGURATIONS)}")
+    return CONFIGURATIONS[name]
+
+
+def get_experiment(name: str) -> tuple[str, ...]:
+    if name not in EXPERIMENTS:
+        raise ValueError(f"Unknown experiment {name!r}; expected one of {sorted(EXPERIMENTS)}")
+    return EXPERIMENTS[name]

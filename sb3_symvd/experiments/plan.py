@@ -1,0 +1,83 @@
+"""Turn (experiment, tasks, seeds, preset) into the list of runs, and their results into one tidy table."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from sb3_symvd.experiments.configs import Preset, get_configuration, get_experiment
+from sb3_symvd.experiments.runs import PROGRESS_COLUMNS, RunSpec
+
+#: Columns of the tidy CSV of a sweep: the progress columns plus the experiment and the run's teacher reward.
+RESULT_COLUMNS = ("experiment", *PROGRESS_COLUMNS, "teacher_reward")
+
+
+def plan_runs(
+    experiment: str,
+    tasks: list[str],
+    seeds: list[int],
+    preset: Preset,
+    out_dir: str | Path,
+    configs: list[str] | None = None,
+    train_env_kwargs: dict[str, Any] | None = None,
+    final_eval_env_kwargs: dict[str, dict[str, Any]] | None = None,
+) -> list[RunSpec]:
+    """One :class:`RunSpec` per configuration x task x seed.
+
+    Run folders: ``<out_dir>/<experiment>/runs/<config>/<task>/seed_<k>``.
+
+    ``configs`` defaults to the experiment's configurations (:data:`EXPERIMENTS`).
+    """
+    names = list(configs) if configs else list(get_experiment(experiment))
+    for name in names:
+        get_configuration(name)  # fail early on a typo
+    if not tasks or not seeds:
+        raise ValueError(f"need at least one task and one seed, got tasks={tasks} seeds={seeds}")
+    root = Path(out_dir) / experiment / "runs"
+    return [
+        RunSpec(
+            experiment=experiment,
+            config=config,
+            task=task,
+            seed=seed,
+            run_dir=str(root / config / task.replace("/", "_").replace(":", "_") / f"seed_{seed}"),
+            preset=preset,
+            train_env_kwargs=dict(train_env_kwargs or {}),
+            final_eval_env_kwargs=dict(final_eval_env_kwargs or {}),
+        )
+        for config in names
+        for task in tasks
+        for seed in seeds
+    ]
+
+
+def collect(specs: list[RunSpec]) -> pd.DataFrame:
+    """The tidy table (:data:`RESULT_COLUMNS`) of every *finished* run of ``specs``."""
+    frames = []
+    for spec in specs:
+        if not spec.is_done():
+            continue
+        frame = pd.read_csv(spec.path / "progress.csv")
+        frame.insert(0, "experiment", spec.experiment)
+        frame["teacher_reward"] = json.loads((spec.path / "done.json").read_text()).get("teacher_reward", math.nan)
+        frames.append(frame)
+    if not frames:
+        return pd.DataFrame(columns=list(RESULT_COLUMNS))
+    return pd.concat(frames, ignore_index=True)[list(RESULT_COLUMNS)]
+
+
+def collect_final_evals(specs: list[RunSpec]) -> pd.DataFrame:
+    """One row per finished run and final-evaluation split: config, task, seed, split, eval_reward."""
+    rows = []
+    for spec in specs:
+        if spec.is_done():
+            final = json.loads((spec.path / "done.json").read_text()).get("final_eval", {})
+            rows += [
+                {"config": spec.config, "task": spec.task, "seed": spec.seed, "split": split, "eval_reward": value}
+                for split, value in final.items()
+            ]
+    return pd.DataFrame(rows, columns=["config", "task", "seed", "split", "eval_reward"])

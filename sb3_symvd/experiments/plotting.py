@@ -1,0 +1,211 @@
+"""Figures and tables like the paper's, from the tidy CSV of a sweep (:data:`RESULT_COLUMNS`).
+
+* :func:`plot_curves`: evaluation reward vs env steps, mean ± standard error over seeds, the teacher's average reward
+  as a dashed line, one panel per task.
+* :func:`plot_aggregate`: IQM over all tasks and seeds vs steps, with a 95% stratified bootstrap band.
+* :func:`results_table`: final reward per configuration and task (mean ± s.e.), the teacher, and the IQM.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from sb3_symvd.experiments.configs import CONFIGURATIONS  # noqa: E402
+from sb3_symvd.experiments.stats import standard_error, stratified_bootstrap_ci  # noqa: E402
+
+REQUIRED = ("config", "task", "seed", "step", "eval_reward")
+COLORS = {"sac": "tab:gray", "naive": "tab:blue", "symvd": "tab:red", "naive_equi": "tab:green"}
+COLORS["naive_constant"] = "tab:purple"
+
+
+def load_results(path: str | Path) -> pd.DataFrame:
+    """Read a sweep's tidy CSV and check it has the columns the figures need."""
+    frame = pd.read_csv(path)
+    missing = [c for c in REQUIRED if c not in frame.columns]
+    if missing:
+        raise ValueError(f"{path} lacks columns {missing}; expected at least {list(REQUIRED)}")
+    if frame.empty:
+        raise ValueError(f"{path} has no rows: no run of the sweep has finished")
+    return frame
+
+
+def label(config: str) -> str:
+    return CONFIGURATIONS[config].label if config in CONFIGURATIONS else config
+
+
+def _ordered(values) -> list[str]:
+    known = [c for c in CONFIGURATIONS if c in set(values)]
+    return known + sorted(set(values) - set(known))
+
+
+def curve_summary(frame: pd.DataFrame) -> pd.DataFrame:
+    """Per config, task, step: mean and standard error of ``eval_reward`` over seeds, and the number of seeds."""
+    grouped = frame.groupby(["config", "task", "step"])["eval_reward"]
+    return grouped.agg(mean="mean", se=standard_error, n="count").reset_index()
+
+
+def teacher_rewards(frame: pd.DataFrame) -> dict[str, float]:
+    """Per task, the teacher's average reward as measured by the runs (mean over runs; NaN-free tasks only)."""
+    if "teacher_reward" not in frame.columns:
+        return {}
+    per_run = frame.groupby(["task", "config", "seed"])["teacher_reward"].first().dropna()
+    return per_run.groupby("task").mean().to_dict()
+
+
+def plot_curves(frame: pd.DataFrame, path: str | Path, title: str | None = None) -> Path:
+    """One panel per task: mean ± s.e. over seeds per configuration, teacher reward dashed. Writes a PNG."""
+    summary = curve_summary(frame)
+    teachers = teacher_rewards(frame)
+    tasks = sorted(summary["task"].unique())
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for config in _ordered(summary["config"]):
+            part = summary[(summary.task == task) & (summary.config == config)].sort_values("step")
+            if part.empty:
+                continue
+            color = COLORS.get(config)
+            n_seeds = int(part["n"].max())
+            ax.plot(part["step"], part["mean"], color=color, label=f"{label(config)} (n={n_seeds})")
+            ax.fill_between(part["step"], part["mean"] - part["se"], part["mean"] + part["se"], color=color, alpha=0.2)
+        if task in teachers and not math.isnan(teachers[task]):
+            ax.axhline(teachers[task], color="black", linestyle="--", linewidth=1, label="teacher")
+        ax.set_title(task.replace("_", " "))
+        ax.set_xlabel("env steps")
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("evaluation reward")
+    handles, labels = axes[0][-1].get_legend_handles_labels()
+    for ax in axes[0][:-1]:
+        for handle, text in zip(*ax.get_legend_handles_labels()):
+            if text not in labels:
+                handles.append(handle)
+                labels.append(text)
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8, bbox_to_anchor=(0.5, -0.02))
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    return _save(fig, path)
+
+
+def aggregate_iqm(frame: pd.DataFrame, n_resamples: int = 2000) -> pd.DataFrame:
+    """Per config and step: IQM over all (task, seed) runs and its 95% stratified-bootstrap CI (strata = tasks)."""
+    rows = []
+    for (config, step), part in frame.groupby(["config", "step"]):
+        strata = [group["eval_reward"].to_numpy() for _, group in part.groupby("task")]
+        point, low, high = stratified_bootstrap_ci(strata, n_resamples=n_resamples)
+        rows.append({"config": config, "step": step, "iqm": point, "ci_low": low, "ci_high": high, "runs": len(part)})
+    return pd.DataFrame(rows)
+
+
+def plot_aggregate(frame: pd.DataFrame, path: str | Path, title: str | None = None) -> Path:
+    """IQM across tasks and seeds vs steps with 95% stratified bootstrap CIs. Writes a PNG."""
+    aggregate = aggregate_iqm(frame)
+    fig, ax = plt.subplots(figsize=(5.0, 3.6))
+    for config in _ordered(aggregate["config"]):
+        part = aggregate[aggregate.config == config].sort_values("step")
+        color = COLORS.get(config)
+        ax.plot(part["step"], part["iqm"], color=color, label=label(config))
+        ax.fill_between(part["step"], part["ci_low"], part["ci_high"], color=color, alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("IQM evaluation reward (95% CI)")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title or f"IQM over {frame['task'].nunique()} task(s)")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def final_rows(frame: pd.DataFrame) -> pd.DataFrame:
+    """The last evaluation of every run."""
+    last = frame.sort_values("step").groupby(["config", "task", "seed"]).tail(1)
+    return last.reset_index(drop=True)
+
+
+def results_table(frame: pd.DataFrame) -> str:
+    """A Markdown table: per configuration, final reward per task (mean ± s.e. over seeds), IQM [95% CI] over all
+    tasks, the median training wall-clock per run; a teacher row from the measured teacher rewards."""
+    last = final_rows(frame)
+    tasks = sorted(last["task"].unique())
+    header = ["configuration", *[t.replace("_", " ") for t in tasks], "IQM [95% CI]", "steps", "wall-clock/run"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for config in _ordered(last["config"]):
+        part = last[last.config == config]
+        cells = [label(config)]
+        for task in tasks:
+            values = part[part.task == task]["eval_reward"].to_numpy()
+            cells.append(
+                f"{values.mean():.2f} ± {standard_error(values):.2f} (n={values.size})" if values.size else "–"
+            )
+        strata = [g["eval_reward"].to_numpy() for _, g in part.groupby("task")]
+        point, low, high = stratified_bootstrap_ci(strata)
+        cells.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
+        cells.append(f"{int(part['step'].median())}")
+        cells.append(f"{part['wall_clock'].median() / 60:.1f} min" if "wall_clock" in part else "–")
+        lines.append("| " + " | ".join(cells) + " |")
+    teachers = teacher_rewards(frame)
+    if teachers:
+        cells = ["teacher (measured)"]
+        cells += [f"{teachers[t]:.2f}" if t in teachers else "–" for t in tasks]
+        lines.append("| " + " | ".join(cells + ["", "", ""]) + " |")
+    return "\n".join(lines)
+
+
+def generalisation_table(final: pd.DataFrame) -> str:
+    """A Markdown table of final rewards on seen vs rotated initial configurations (mean ± s.e. over seeds)."""
+    if final.empty:
+        raise ValueError("no finished run has a final evaluation")
+    splits = list(dict.fromkeys(final["split"]))
+    header = ["configuration", "task", *splits]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for config in _ordered(final["config"]):
+        for task in sorted(final[final.config == config]["task"].unique()):
+            part = final[(final.config == config) & (final.task == task)]
+            cells = [label(config), task.replace("_", " ")]
+            for split in splits:
+                values = part[part.split == split]["eval_reward"].to_numpy()
+                cells.append(f"{values.mean():.2f} ± {standard_error(values):.2f} (n={values.size})")
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot_generalisation(final: pd.DataFrame, path: str | Path) -> Path:
+    """Grouped bars: final reward per configuration on each split (mean ± s.e.), one panel per task."""
+    tasks = sorted(final["task"].unique())
+    splits = list(dict.fromkeys(final["split"]))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        part = final[final.task == task]
+        configs = _ordered(part["config"])
+        width = 0.8 / len(splits)
+        for i, split in enumerate(splits):
+            means, errors = [], []
+            for config in configs:
+                values = part[(part.config == config) & (part.split == split)]["eval_reward"].to_numpy()
+                means.append(values.mean() if values.size else np.nan)
+                errors.append(standard_error(values) if values.size else 0.0)
+            ax.bar(np.arange(len(configs)) + i * width, means, width, yerr=errors, label=split, capsize=3)
+        ax.set_xticks(np.arange(len(configs)) + width * (len(splits) - 1) / 2)
+        ax.set_xticklabels([label(c).split(" (")[0] for c in configs], rotation=20, fontsize=7)
+        ax.set_title(task.replace("_", " "))
+        ax.set_ylim(0, 1.05)
+    axes[0][0].set_ylabel("final evaluation reward")
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path

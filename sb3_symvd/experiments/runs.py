@@ -1,0 +1,244 @@
+"""One training run of the paper's protocol: build env, teacher and student, train, evaluate every ``eval_freq`` steps.
+
+A run owns one directory::
+
+    <run_dir>/spec.json       what was run (configuration, task, seed, preset)
+    <run_dir>/progress.csv    one row per evaluation, appended and flushed as training goes
+    <run_dir>/tb/             TensorBoard logs of SB3's logger (train/*, eval/mean_reward, train/lambda)
+    <run_dir>/done.json       written last: the run finished (its presence is what makes a sweep skip the run)
+    <run_dir>/attempt_<k>.error   the traceback of each failed attempt (written by the sweep)
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import importlib
+import json
+import math
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_symvd.experiments.configs import TASKS, Preset, get_configuration
+
+#: Columns of ``progress.csv`` and of the sweep's tidy CSV (one row per evaluation of one run).
+PROGRESS_COLUMNS = ("config", "task", "seed", "step", "eval_reward", "lambda", "wall_clock")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything one run needs; picklable, so it travels to worker processes (or Ray tasks) unchanged.
+
+    :param train_env_kwargs: extra env kwargs for training and the learning-curve evaluations (e.g. a restricted
+        initial configuration for the generalisation test).
+    :param final_eval_env_kwargs: after training, evaluate ``n_final_eval_episodes`` on each named split with these
+        extra env kwargs (e.g. ``{"seen": {...}, "rotated": {...}}``); empty means no final evaluation.
+    """
+
+    experiment: str
+    config: str
+    task: str
+    seed: int
+    run_dir: str
+    preset: Preset
+    train_env_kwargs: dict[str, Any] = field(default_factory=dict)
+    final_eval_env_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return f"{self.experiment}/{self.config}/{self.task}/seed_{self.seed}"
+
+    @property
+    def path(self) -> Path:
+        return Path(self.run_dir)
+
+    def is_done(self) -> bool:
+        return (self.path / "done.json").is_file()
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def env_id_for(task: str) -> str:
+    """The Gymnasium id of ``task``: a name of :data:`TASKS`, or any registered / ``module:Id`` Gymnasium id."""
+    if task in TASKS:
+        importlib.import_module("sb3_symvd.envs")  # registers the symvd/ namespace
+        return TASKS[task]
+    if ":" in task or task in gym.registry:
+        return task
+    raise ValueError(f"Unknown task {task!r}; expected one of {sorted(TASKS)} or a registered Gymnasium id")
+
+
+def make_env(spec: RunSpec, n_envs: int, seed: int, extra_kwargs: dict[str, Any] | None = None) -> VecEnv:
+    """A ``DummyVecEnv`` of ``n_envs`` Monitor-wrapped copies of the run's task."""
+    env_kwargs = {**spec.preset.env_kwargs, **spec.train_env_kwargs, **(extra_kwargs or {})}
+    return make_vec_env(env_id_for(spec.task), n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
+
+
+def make_teacher_for(spec: RunSpec):
+    """The run's teacher from the preset's ``make_teacher`` spec (``{task}`` filled in)."""
+    from sb3_symvd.teachers import make_teacher
+
+    teacher_spec = {k: (v.format(task=spec.task) if isinstance(v, str) else v) for k, v in spec.preset.teacher.items()}
+    return make_teacher(teacher_spec)
+
+
+def build_model(spec: RunSpec, env: VecEnv, teacher: Any):
+    """The ``SymVDSAC`` student of the run's configuration (SAC = ``distill="none"``, still pre-filled with demos)."""
+    from sb3_symvd import SymVDSAC
+
+    configuration = get_configuration(spec.config)
+    preset = spec.preset
+    policy_kwargs = preset.equi_policy_kwargs if configuration.equivariant else preset.cnn_policy_kwargs
+    return SymVDSAC(
+        configuration.policy,
+        env,
+        teacher=teacher,
+        distill=configuration.distill,
+        lambda_schedule=configuration.lambda_schedule,
+        policy_kwargs=dict(policy_kwargs),
+        seed=spec.seed,
+        tensorboard_log=str(spec.path / "tb"),
+        verbose=0,
+        **preset.algo_kwargs,
+    )
+
+
+def current_lambda(model: Any) -> float:
+    """The distillation weight the student uses now (NaN when it has none)."""
+    controller = getattr(model, "lambda_controller", None)
+    lam = getattr(controller, "lam", None)
+    if lam is None:
+        lam = getattr(model, "lambda_", None)
+    return float(lam) if lam is not None else math.nan
+
+
+class ProgressRecorder(BaseCallback):
+    """Evaluates the student every ``eval_freq`` env steps (and at the start and the end) and appends a row to
+    ``progress.csv``; logs ``eval/mean_reward`` to SB3's logger (hence TensorBoard).
+
+    ``wall_clock`` is the training time in seconds since ``learn`` started, evaluation time excluded.
+    """
+
+    def __init__(self, spec: RunSpec, eval_env: VecEnv, csv_path: Path):
+        super().__init__()
+        self.spec = spec
+        self.eval_env = eval_env
+        self.csv_path = csv_path
+        self.last_eval_step = -1
+        self.rows: list[dict[str, Any]] = []
+        self._start = 0.0
+        self._eval_seconds = 0.0
+
+    def _on_training_start(self) -> None:
+        self._start = time.perf_counter()
+        with self.csv_path.open("w", newline="") as handle:
+            csv.writer(handle).writerow(PROGRESS_COLUMNS)
+        self._evaluate()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps // self.spec.preset.eval_freq > self.last_eval_step // self.spec.preset.eval_freq:
+            self._evaluate()
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.last_eval_step != self.num_timesteps:
+            self._evaluate()
+
+    def _evaluate(self) -> None:
+        started = time.perf_counter()
+        mean_reward, _ = evaluate_policy(
+            self.model, self.eval_env, n_eval_episodes=self.spec.preset.n_eval_episodes, deterministic=True
+        )
+        self._eval_seconds += time.perf_counter() - started
+        row = {
+            "config": self.spec.config,
+            "task": self.spec.task,
+            "seed": self.spec.seed,
+            "step": self.num_timesteps,
+            "eval_reward": float(mean_reward),
+            "lambda": current_lambda(self.model),
+            "wall_clock": round(time.perf_counter() - self._start - self._eval_seconds, 3),
+        }
+        self.rows.append(row)
+        with self.csv_path.open("a", newline="") as handle:
+            csv.DictWriter(handle, PROGRESS_COLUMNS).writerow(row)
+        self.last_eval_step = self.num_timesteps
+        self.logger.record("eval/mean_reward", row["eval_reward"])
+        self.logger.dump(self.num_timesteps)
+
+
+def teacher_reward_of(model: Any) -> float:
+    """The teacher's average reward as the student measured it while pre-filling its buffer (NaN if unknown)."""
+    for name in ("teacher_reward", "teacher_mean_reward"):
+        value = getattr(model, name, None)
+        if value is not None:
+            return float(value)
+    return math.nan
+
+
+def run_one(spec: RunSpec) -> dict[str, Any]:
+    """Train and evaluate one run; returns (and writes to ``done.json``) its summary. Raises on any failure."""
+    import torch as th
+
+    th.set_num_threads(1)
+    run_dir = spec.path
+    for stale in ("progress.csv", "done.json", "tb"):
+        target = run_dir / stale
+        if target.is_dir():
+            shutil.rmtree(target)
+        elif target.exists():
+            target.unlink()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "spec.json").write_text(json.dumps(spec.to_json(), indent=2, default=str))
+
+    started = time.perf_counter()
+    env = make_env(spec, spec.preset.n_envs, spec.seed)
+    eval_env = make_env(spec, 1, spec.seed + 10_000)
+    try:
+        model = build_model(spec, env, make_teacher_for(spec))
+        recorder = ProgressRecorder(spec, eval_env, run_dir / "progress.csv")
+        model.learn(spec.preset.total_timesteps, callback=recorder, tb_log_name=spec.config)
+        final = {
+            split: _mean_reward(model, spec, kwargs, spec.seed + 20_000 + i)
+            for i, (split, kwargs) in enumerate(spec.final_eval_env_kwargs.items())
+        }
+    finally:
+        env.close()
+        eval_env.close()
+    summary = {
+        "name": spec.name,
+        "teacher_reward": teacher_reward_of(model),
+        "final_eval_reward": recorder.rows[-1]["eval_reward"],
+        "final_step": recorder.rows[-1]["step"],
+        "train_wall_clock": recorder.rows[-1]["wall_clock"],
+        "total_wall_clock": round(time.perf_counter() - started, 3),
+        "final_eval": final,
+    }
+    (run_dir / "done.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _mean_reward(model: Any, spec: RunSpec, env_kwargs: dict[str, Any], seed: int) -> float:
+    env = make_env(spec, 1, seed, env_kwargs)
+    try:
+        rewards, _ = evaluate_policy(
+            model,
+            env,
+            n_eval_episodes=spec.preset.n_final_eval_episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+        )
+    finally:
+        env.close()
+    return float(np.mean(rewards))

@@ -1,0 +1,52 @@
+"""Aggregate statistics of learning curves: standard error over seeds, IQM with stratified bootstrap CIs.
+
+The IQM (interquartile mean: the mean of the middle 50% of scores) and its stratified bootstrap follow Agarwal et al.
+(2021, "Deep RL at the edge of the statistical precipice"). They are implemented here in numpy/scipy rather than via
+``rliable`` because that package pins ``arch`` and pulls a larger dependency stack than these few lines need.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+
+def standard_error(values: np.ndarray) -> float:
+    """Standard error of the mean (ddof = 1); 0 for a single value."""
+    values = np.asarray(values, dtype=float)
+    return float(np.std(values, ddof=1) / np.sqrt(values.size)) if values.size > 1 else 0.0
+
+
+def iqm(values: np.ndarray) -> float:
+    """Interquartile mean of all ``values`` (flattened): ``scipy.stats.trim_mean`` with 25% cut on each side."""
+    values = np.asarray(values, dtype=float).ravel()
+    if values.size == 0:
+        raise ValueError("iqm of an empty set of scores")
+    return float(stats.trim_mean(values, 0.25))
+
+
+def stratified_bootstrap_ci(
+    scores_per_task: list[np.ndarray],
+    statistic=iqm,
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """(point estimate, lower, upper) of ``statistic`` over all runs, resampling runs with replacement *within* each
+    task (the strata), so every resample keeps each task's number of runs.
+
+    :param scores_per_task: one 1-D array of run scores (one per seed) per task.
+    """
+    strata = [np.asarray(s, dtype=float).ravel() for s in scores_per_task]
+    if not strata or any(s.size == 0 for s in strata):
+        raise ValueError("stratified_bootstrap_ci needs at least one score for every task")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    rng = np.random.default_rng(seed)
+    point = statistic(np.concatenate(strata))
+    resampled = np.empty(n_resamples)
+    for i in range(n_resamples):
+        resampled[i] = statistic(np.concatenate([s[rng.integers(0, s.size, s.size)] for s in strata]))
+    alpha = (1.0 - confidence) / 2.0
+    low, high = np.quantile(resampled, [alpha, 1.0 - alpha])
+    return point, float(low), float(high)
