@@ -1,0 +1,133 @@
+"""``python -m sb3_symvd.zoo train|optimize|enjoy [plugin flags] [rl-zoo3 flags]``.
+
+Registers the plugin's algorithms and samplers into rl-zoo3 (:func:`sb3_symvd.zoo.register`), then hands over to
+rl-zoo3's own ``train()`` / ``enjoy()``: every rl-zoo3 flag works as documented there. rl-zoo3's ``--gym-packages``
+is imported after the ``--algo`` choices are fixed, too late to register an algorithm, hence this entry point.
+
+Added on top of rl-zoo3:
+
+* ``--preset paper|cpu`` (train/optimize): without ``-conf``, the hyperparameters of a plugin algorithm (and of
+  ``sac``) come from ``zoo_configs/<algo>.yml`` (paper sizes) or ``zoo_configs/cpu/<algo>.yml`` (CPU preset).
+* ``--search-space NAME=LOW,HIGH ...`` and ``--kp-sign both|paper|reference`` (optimize): the K_P/K_D search space.
+* ``optimize`` is ``train -optimize``; ``enjoy`` reads ``-f logs`` unless ``-f`` is given (rl-zoo3's default folder
+  is its pretrained-agents folder, with a download from the Hugging Face hub as fallback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+
+import sb3_symvd
+from sb3_symvd.zoo.errors import ZooConfigError
+from sb3_symvd.zoo.registry import SYMVD_CONFIGURATIONS, register
+from sb3_symvd.zoo.sampler import parse_search_space
+
+COMMANDS = ("train", "optimize", "enjoy")
+PRESETS = ("paper", "cpu")
+#: Algorithms whose hyperparameters ship in ``zoo_configs/``.
+CONFIGURED_ALGOS = ("sac", *SYMVD_CONFIGURATIONS)
+
+
+def zoo_configs_dir() -> Path:
+    """``./zoo_configs`` when it exists (a user's copy), else the one next to the installed package."""
+    local = Path("zoo_configs")
+    return local if local.is_dir() else Path(sb3_symvd.__file__).resolve().parent.parent / "zoo_configs"
+
+
+def default_config(algo: str, preset: str) -> Path:
+    """``zoo_configs/<algo>.yml`` for the paper preset, ``zoo_configs/<preset>/<algo>.yml`` otherwise."""
+    folder = zoo_configs_dir()
+    path = folder / f"{algo}.yml" if preset == "paper" else folder / preset / f"{algo}.yml"
+    if not path.is_file():
+        raise ZooConfigError(f"no hyperparameter file {path} for algo {algo!r} and preset {preset!r}; pass -conf FILE")
+    return path
+
+
+def plugin_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_symvd.zoo {train,optimize,enjoy}",
+        description="Plugin flags; all other flags are rl-zoo3's (listed below).",
+        add_help=False,
+        allow_abbrev=False,
+    )
+    parser.add_argument("--preset", choices=PRESETS, default=None, help="zoo_configs preset (default: paper)")
+    parser.add_argument(
+        "--search-space",
+        nargs="+",
+        metavar="NAME=LOW,HIGH",
+        help="K_P/K_D search ranges, NAME in kp (|K_P|), kd, lambda_max, ema_factor",
+    )
+    parser.add_argument(
+        "--kp-sign", choices=("both", "paper", "reference"), default="both", help="sign convention(s) of K_P searched"
+    )
+    return parser
+
+
+def _flag_value(args: Sequence[str], *names: str) -> str | None:
+    """The value of the last ``--name value`` / ``--name=value`` among ``args``, or None."""
+    value = None
+    for i, arg in enumerate(args):
+        name, sep, inline = arg.partition("=")
+        if name in names:
+            value = inline if sep else (args[i + 1] if i + 1 < len(args) else None)
+    return value
+
+
+@contextmanager
+def _handover(args: list[str]) -> Iterator[None]:
+    """rl-zoo3 parses ``sys.argv`` and builds its ``ExperimentManager``: give it ours for the duration of the call."""
+    import rl_zoo3.train
+
+    from sb3_symvd.zoo.experiment import ZooExperimentManager
+
+    saved_argv, saved_manager = sys.argv, rl_zoo3.train.ExperimentManager
+    sys.argv = ["sb3_symvd.zoo", *args]
+    rl_zoo3.train.ExperimentManager = ZooExperimentManager
+    try:
+        yield
+    finally:
+        sys.argv, rl_zoo3.train.ExperimentManager = saved_argv, saved_manager
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Run ``train``, ``optimize`` or ``enjoy`` with ``argv`` (default: ``sys.argv[1:]``)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in COMMANDS:
+        raise ZooConfigError(f"usage: python -m sb3_symvd.zoo {{{','.join(COMMANDS)}}} [flags]; got {argv[:1]}")
+    command, rest = argv[0], argv[1:]
+    parser = plugin_parser()
+    if "-h" in rest or "--help" in rest:
+        parser.print_help()
+        print()
+    ours, zoo_args = parser.parse_known_args(rest)
+    try:
+        search_space = parse_search_space(ours.search_space, ours.kp_sign)
+    except ValueError as error:
+        raise ZooConfigError(str(error)) from None
+    register(search_space)
+
+    if command == "enjoy":
+        from rl_zoo3.enjoy import enjoy
+
+        if _flag_value(zoo_args, "-f", "--folder") is None:
+            zoo_args += ["-f", "logs"]
+        with _handover(zoo_args):
+            enjoy()
+        return
+
+    if command == "optimize" and not {"-optimize", "--optimize-hyperparameters"} & set(zoo_args):
+        zoo_args.insert(0, "-optimize")
+    has_conf = _flag_value(zoo_args, "-conf", "--conf-file") is not None
+    if has_conf and ours.preset is not None:
+        raise ZooConfigError("--preset chooses a file of zoo_configs/ and -conf names one: give only one of them")
+    algo = _flag_value(zoo_args, "--algo")
+    if not has_conf and algo in CONFIGURED_ALGOS:
+        zoo_args += ["-conf", str(default_config(algo, ours.preset or "paper"))]
+    from rl_zoo3.train import train
+
+    with _handover(zoo_args):
+        train()

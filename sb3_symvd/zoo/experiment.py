@@ -1,0 +1,99 @@
+"""rl-zoo3's ``ExperimentManager`` with the plugin's checks, paper defaults and study report.
+
+* Before anything is built: the env id must have an entry in the YAML, the teacher spec must resolve, and
+  ``--optimize`` needs a sampler registered for the algorithm.
+* ``--optimize`` without ``--storage`` stores the study in a local SQLite file ``<log-folder>/<algo>/optuna.db``
+  (rl-zoo3 alone would keep it in memory), with the study name ``<algo>_<env>`` unless ``--study-name`` is given,
+  so that any number of workers can join it; without ``--n-evaluations`` the trials are evaluated (and can be
+  pruned) every 500 steps, the paper's evaluation period.
+* After the optimisation: the best hyperparameters as a ready-to-paste YAML entry and Optuna's plots (PNG,
+  matplotlib) in ``<log-folder>/<algo>/<study-name>_*``; rl-zoo3's own plotly figures are not opened.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import optuna
+import yaml
+from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+
+from sb3_symvd.zoo.report import open_storage, write_study_report
+
+#: The paper evaluates every 500 training steps; trials are evaluated (and pruned) at the same period.
+PAPER_EVAL_FREQ = 500
+
+
+def check_env_entry(config: str, env_id: str) -> None:
+    """Raise ``ValueError`` if the YAML file ``config`` has neither an ``env_id`` entry nor a ``default`` one."""
+    if not config.endswith((".yml", ".yaml")):
+        return  # python configs: rl-zoo3 reports a missing entry itself
+    path = Path(config)
+    if not path.is_file():
+        raise FileNotFoundError(f"hyperparameter file {config} not found (expected a YAML file keyed by env id)")
+    entries = yaml.safe_load(path.read_text()) or {}
+    if env_id not in entries and "default" not in entries:
+        known = sorted(map(str, entries))
+        raise ValueError(
+            f"env id {env_id!r} has no entry in {config}; it has entries for {known}. "
+            f"Add an entry '{env_id}:' to that file or pass -conf with a file that has one."
+        )
+
+
+def check_teacher(spec: Any) -> None:
+    """Resolve a YAML ``teacher:`` spec once, so that an unknown spec fails before any env or model is built."""
+    if spec is None:
+        return
+    from sb3_symvd import teachers
+
+    make_teacher = getattr(teachers, "make_teacher", None)
+    if make_teacher is not None:
+        make_teacher(spec)
+
+
+class ZooExperimentManager(ExperimentManager):
+    """``ExperimentManager`` for the plugin's algorithms (see the module docstring for what it adds)."""
+
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        check_env_entry(self.config, self.env_name.gym_id)
+        if self.optimize_hyperparameters and self.algo not in HYPERPARAMS_SAMPLER:
+            raise ValueError(
+                f"--optimize: rl-zoo3 has no hyperparameter sampler for algo {self.algo!r}; the K_P/K_D sampler is "
+                f"registered for the adaptive-lambda configurations, samplers exist for {sorted(HYPERPARAMS_SAMPLER)}"
+            )
+        hyperparams, saved_hyperparams = super().read_hyperparameters()
+        check_teacher(hyperparams.get("teacher"))
+        if self.optimize_hyperparameters and self.n_evaluations is None:
+            n_timesteps = self.n_timesteps if self.n_timesteps > 0 else int(hyperparams["n_timesteps"])
+            self.n_evaluations = max(1, n_timesteps // PAPER_EVAL_FREQ)
+            print(f"Evaluating each trial every {PAPER_EVAL_FREQ} steps: {self.n_evaluations} evaluations")
+        # a copy: the model constructor later adds keys to the nested dicts (SB3 puts use_sde in policy_kwargs)
+        self.base_hyperparams = copy.deepcopy(dict(saved_hyperparams))
+        return hyperparams, saved_hyperparams
+
+    def default_storage(self) -> str:
+        """The embedded default: a SQLite file in the algorithm's log folder."""
+        path = Path(self.log_folder, self.algo, "optuna.db").resolve()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return f"sqlite:///{path}"
+
+    def hyperparameters_optimization(self) -> None:
+        self.storage = self.storage or self.default_storage()
+        self.study_name = self.study_name or f"{self.algo}_{self.env_name}"
+        print(f"Optuna study {self.study_name!r} in {self.storage}")
+        plots = not self.no_optim_plots
+        self.no_optim_plots = True  # rl-zoo3 would open plotly figures; matplotlib images are saved below
+        super().hyperparameters_optimization()
+        study = optuna.load_study(storage=open_storage(self.storage), study_name=self.study_name)
+        report = write_study_report(
+            study,
+            self.env_name.gym_id,
+            self.base_hyperparams,
+            HYPERPARAMS_CONVERTER.get(self.algo, dict),
+            prefix=Path(self.log_folder, self.algo, self.study_name),
+            plots=plots,
+        )
+        print(report.summary())

@@ -1,0 +1,143 @@
+"""Results of an Optuna study: the best hyperparameters as a YAML entry for ``zoo_configs/``, and Optuna's plots.
+
+Plots use ``optuna.visualization.matplotlib`` (no plotly needed) and are saved as PNG files. Parameter importances
+use fANOVA when scikit-learn is installed and PED-ANOVA (pure numpy) otherwise; the evaluator used is printed and
+written into the plot title.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import optuna
+import yaml
+from optuna.trial import TrialState
+
+
+def open_storage(storage: str) -> str | optuna.storages.BaseStorage:
+    """An Optuna storage from rl-zoo3's ``--storage`` string: a ``*.log`` journal file, else an RDB URL."""
+    if storage.endswith(".log"):
+        Path(storage).parent.mkdir(parents=True, exist_ok=True)
+        return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
+    return storage
+
+
+@dataclass
+class StudyReport:
+    """What :func:`write_study_report` found and wrote."""
+
+    n_complete: int
+    n_pruned: int
+    best_value: float | None = None
+    best_hyperparams: dict[str, Any] = field(default_factory=dict)
+    files: dict[str, Path] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        lines = [f"trials: {self.n_complete} complete, {self.n_pruned} pruned"]
+        if self.best_value is not None:
+            best = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in self.best_hyperparams.items())
+            lines.append(f"best value {self.best_value:.4g}: {best}")
+        lines += [f"{name}: {path}" for name, path in self.files.items()]
+        lines += self.notes
+        return "\n".join(lines)
+
+
+def _yaml_ready(value: Any) -> Any:
+    """Plain YAML types (``OrderedDict`` -> ``dict``, tuples -> lists) so that ``yaml.safe_dump`` accepts them."""
+    if isinstance(value, Mapping):
+        return {str(k): _yaml_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_yaml_ready(v) for v in value]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return str(value)
+
+
+def best_config_snippet(env_id: str, base_hyperparams: Mapping[str, Any], best_hyperparams: Mapping[str, Any]) -> str:
+    """The YAML entry ``env_id: {...}``: the run's hyperparameters with the tuned ones replaced."""
+    entry = _yaml_ready({**base_hyperparams, **best_hyperparams})
+    return yaml.safe_dump({env_id: entry}, sort_keys=True, default_flow_style=False)
+
+
+def _importance_evaluator() -> tuple[optuna.importance.BaseImportanceEvaluator, str]:
+    try:
+        return optuna.importance.FanovaImportanceEvaluator(), "fANOVA"
+    except ImportError:
+        return optuna.importance.PedAnovaImportanceEvaluator(), "PED-ANOVA (scikit-learn not installed, no fANOVA)"
+
+
+def _save_plots(study: optuna.Study, prefix: Path, report: StudyReport) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.visualization import matplotlib as optuna_plots
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        ax = optuna_plots.plot_optimization_history(study)
+        path = prefix.with_name(prefix.name + "_history.png")
+        ax.figure.savefig(path, bbox_inches="tight")
+        plt.close(ax.figure)
+        report.files["optimisation history"] = path
+        if report.n_complete < 2:
+            report.notes.append("parameter importances: skipped, they need at least 2 complete trials")
+            return
+        evaluator, evaluator_name = _importance_evaluator()
+        try:
+            ax = optuna_plots.plot_param_importances(study, evaluator=evaluator)
+        except (RuntimeError, ValueError) as error:  # e.g. all trials with the same value
+            report.notes.append(f"parameter importances: skipped ({evaluator_name}: {error})")
+            return
+        ax.set_title(f"Hyperparameter importances, {evaluator_name}")
+        path = prefix.with_name(prefix.name + "_importances.png")
+        ax.figure.savefig(path, bbox_inches="tight")
+        plt.close(ax.figure)
+        report.files["parameter importances"] = path
+        report.notes.append(f"importance evaluator: {evaluator_name}")
+
+
+def write_study_report(
+    study: optuna.Study,
+    env_id: str,
+    base_hyperparams: Mapping[str, Any],
+    convert: Callable[[dict[str, Any]], dict[str, Any]],
+    prefix: Path,
+    plots: bool = True,
+) -> StudyReport:
+    """Write ``<prefix>_best.yml`` and ``<prefix>_history.png`` / ``<prefix>_importances.png``.
+
+    :param study: the (shared) study, with all workers' trials.
+    :param env_id: the env id that keys the YAML entry.
+    :param base_hyperparams: the run's unprocessed hyperparameters (the YAML entry with command-line overrides).
+    :param convert: Optuna's trial parameters -> hyperparameters (rl-zoo3's converter of the algorithm).
+    :param prefix: path prefix of the files written; its folder is created.
+    """
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    trials = study.get_trials(deepcopy=False)
+    report = StudyReport(
+        n_complete=sum(t.state == TrialState.COMPLETE for t in trials),
+        n_pruned=sum(t.state == TrialState.PRUNED for t in trials),
+    )
+    if report.n_complete == 0:
+        report.notes.append("no complete trial yet: no best hyperparameters to write")
+    else:
+        best = study.best_trial
+        report.best_value = best.value
+        report.best_hyperparams = convert(dict(best.params))
+        path = prefix.with_name(prefix.name + "_best.yml")
+        header = (
+            f"# Best of study {study.study_name!r}: trial {best.number}, value {best.value:.6g}, "
+            f"{report.n_complete} complete / {report.n_pruned} pruned trials.\n"
+            f"# Paste this entry into zoo_configs/<algo>.yml (it replaces the entry of the same env id).\n"
+        )
+        path.write_text(header + best_config_snippet(env_id, base_hyperparams, report.best_hyperparams))
+        report.files["best hyperparameters"] = path
+    if plots and trials:
+        _save_plots(study, prefix, report)
+    return report
