@@ -1,5 +1,27 @@
 """Teachers: anything that labels states with actions (planners, learned policies, VLAs)."""
 
 from sb3_symvd.teachers.base import PlannerTeacher, Teacher
+from sb3_symvd.teachers.evaluation import evaluate_teacher, make_seeded_vec_env
+from sb3_symvd.teachers.imperfect import ImperfectTeacher, calibrate
+from sb3_symvd.teachers.policy import PolicyTeacher
+from sb3_symvd.teachers.registry import TEACHER_KINDS, make_teacher, parse_teacher_spec
+from sb3_symvd.teachers.vla import ActServer, OpenVLAInProcess, VLAClient, VLATeacher
+from sb3_symvd.teachers.vla_mapping import VLAActionMapping
 
-__all__ = ["PlannerTeacher", "Teacher"]
+__all__ = [
+    "TEACHER_KINDS",
+    "ActServer",
+    "ImperfectTeacher",
+    "OpenVLAInProcess",
+    "PlannerTeacher",
+    "PolicyTeacher",
+    "Teacher",
+    "VLAActionMapping",
+    "VLAClient",
+    "VLATeacher",
+    "calibrate",
+    "evaluate_teacher",
+    "make_seeded_vec_env",
+    "make_teacher",
+    "parse_teacher_spec",
+]

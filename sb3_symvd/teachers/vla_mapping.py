@@ -1,0 +1,96 @@
+"""THE one place that maps a VLA's 7-d action to this package's ``[p, dx, dy, dz, dtheta]`` (and back).
+
+A VLA such as OpenVLA outputs, after un-normalisation with its ``unnorm_key`` statistics, an end-effector delta
+``[x, y, z, roll, pitch, yaw, gripper]``: a translation in metres and a rotation in radians, both in the robot
+*base* frame, and an absolute gripper command (Bridge/OpenVLA convention: 1 = open, 0 = closed). The environments
+of this package take ``a = [p, dx, dy, dz, dtheta]`` in [-1, 1]: ``dx, dy, dz`` are world-frame translations as a
+fraction of ``translation_scale`` metres (0.05 m by default), ``dtheta`` is a yaw step as a fraction of
+``rotation_scale`` radians (pi/8 by default), and ``p`` is the gripper opening mapped from [0, 1] to [-1, 1]
+(``p = 1`` open, ``p = -1`` closed).
+
+``VLAActionMapping`` does, in this order:
+
+* translation: rotate ``(x, y)`` by ``frame_yaw`` (the yaw of the VLA base frame in the env's world frame; 0 when
+  the VLA was fine-tuned on this package's exports), divide ``(x, y, z)`` by ``translation_scale``;
+* rotation: ``dtheta = yaw / rotation_scale``; roll and pitch have no counterpart here and are dropped;
+* gripper: ``open_fraction = (gripper - gripper_closed) / (gripper_open - gripper_closed)``, thresholded at 0.5
+  when ``binarize_gripper`` (OpenVLA's continuous output is meant as open/close), then ``p = 2 * fraction - 1``;
+* everything is clipped to [-1, 1].
+
+``to_vla`` is the inverse (roll = pitch = 0), used to export demonstrations in the VLA's format and by the
+planner-backed stand-in server; ``to_env(to_vla(a)) == a`` for any ``a`` in the box (without binarisation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from sb3_symvd.symmetry import DTHETA, DX, DY, DZ, GRIPPER
+
+#: Component names of the VLA action, in order.
+VLA_ACTION_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gripper")
+VLA_ACTION_DIM = len(VLA_ACTION_NAMES)
+ENV_ACTION_DIM = 5
+
+
+@dataclass(frozen=True)
+class VLAActionMapping:
+    """Configurable map between 7-d VLA end-effector deltas and 5-d env actions (see the module docstring)."""
+
+    translation_scale: float = 0.05
+    rotation_scale: float = math.pi / 8
+    frame_yaw: float = 0.0
+    gripper_open: float = 1.0
+    gripper_closed: float = 0.0
+    binarize_gripper: bool = False
+
+    def __post_init__(self) -> None:
+        if self.translation_scale <= 0 or self.rotation_scale <= 0:
+            raise ValueError("translation_scale and rotation_scale must be > 0")
+        if self.gripper_open == self.gripper_closed:
+            raise ValueError("gripper_open and gripper_closed must differ")
+
+    def _planar_rotation(self, angle: float) -> np.ndarray:
+        c, s = math.cos(angle), math.sin(angle)
+        return np.array([[c, -s], [s, c]])
+
+    def to_env(self, vla_action: np.ndarray) -> np.ndarray:
+        """``(..., 7)`` VLA actions -> ``(..., 5)`` env actions in [-1, 1] (float32)."""
+        vla_action = np.asarray(vla_action, dtype=np.float64)
+        if vla_action.shape[-1:] != (VLA_ACTION_DIM,):
+            raise ValueError(
+                f"VLA action must end in {VLA_ACTION_DIM} components {VLA_ACTION_NAMES}: {vla_action.shape}"
+            )
+        out = np.zeros(vla_action.shape[:-1] + (ENV_ACTION_DIM,))
+        planar = vla_action[..., :2] @ self._planar_rotation(self.frame_yaw).T
+        out[..., DX], out[..., DY] = planar[..., 0], planar[..., 1]
+        out[..., [DX, DY]] /= self.translation_scale
+        out[..., DZ] = vla_action[..., 2] / self.translation_scale
+        out[..., DTHETA] = vla_action[..., 5] / self.rotation_scale
+        fraction = (vla_action[..., 6] - self.gripper_closed) / (self.gripper_open - self.gripper_closed)
+        if self.binarize_gripper:
+            fraction = (fraction >= 0.5).astype(np.float64)
+        out[..., GRIPPER] = 2.0 * fraction - 1.0
+        return np.clip(out, -1.0, 1.0).astype(np.float32)
+
+    def to_vla(self, env_action: np.ndarray) -> np.ndarray:
+        """``(..., 5)`` env actions -> ``(..., 7)`` VLA actions (roll = pitch = 0; float32)."""
+        env_action = np.clip(np.asarray(env_action, dtype=np.float64), -1.0, 1.0)
+        if env_action.shape[-1:] != (ENV_ACTION_DIM,):
+            raise ValueError(
+                f"env action must end in {ENV_ACTION_DIM} components [p, dx, dy, dz, dtheta]: {env_action.shape}"
+            )
+        out = np.zeros(env_action.shape[:-1] + (VLA_ACTION_DIM,))
+        planar = env_action[..., [DX, DY]] * self.translation_scale
+        out[..., :2] = planar @ self._planar_rotation(-self.frame_yaw).T
+        out[..., 2] = env_action[..., DZ] * self.translation_scale
+        out[..., 5] = env_action[..., DTHETA] * self.rotation_scale
+        fraction = 0.5 * (env_action[..., GRIPPER] + 1.0)
+        out[..., 6] = self.gripper_closed + fraction * (self.gripper_open - self.gripper_closed)
+        return out.astype(np.float32)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
