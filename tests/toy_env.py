@@ -37,6 +37,7 @@ class ToyReachGraspEnv(gym.Env):
         self.size, self.max_steps = size, max_steps
         self.observation_space = spaces.Box(0.0, 1.0, (2, size, size), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
+        self.reward_range = (0.0, 1.0)  # per step; the episode return is at most 1 (it ends on success)
         centres = (np.arange(size) - (size - 1) / 2) * (2 * VIEW / size)
         self._px, self._py = np.meshgrid(centres, centres, indexing="ij")  # rows +x, columns +y
         self.block = np.zeros(2)

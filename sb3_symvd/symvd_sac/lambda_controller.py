@@ -93,8 +93,8 @@ class LambdaCallback(BaseCallback):
     ``update="episode"``: one update per finished training episode, from its return and length (reads the
     ``Monitor`` ``"episode"`` info, else sums the rewards itself).
     ``update="eval"``: one update per evaluation: every ``eval_freq`` calls it runs ``evaluate_policy`` on
-    ``eval_env`` when given; otherwise it follows the first ``EvalCallback`` of the run (rl-zoo3 adds one), using
-    each new ``last_mean_reward``.
+    ``eval_env`` when given; otherwise it follows the first ``EvalCallback`` of the run (rl-zoo3 adds one), reading
+    its ``last_mean_reward`` right after each of its evaluations (this callback runs after the run's callbacks).
     Logs ``train/lambda``, ``train/lambda_reward_avg``.
     """
 
@@ -114,7 +114,6 @@ class LambdaCallback(BaseCallback):
         self.eval_freq = eval_freq
         self.n_eval_episodes = n_eval_episodes
         self._eval_callback: EvalCallback | None = None
-        self._evals_seen = 0
         self._steps_at_last_update = 0
         self._episode_returns: np.ndarray | None = None
         self._episode_lengths: np.ndarray | None = None
@@ -122,9 +121,8 @@ class LambdaCallback(BaseCallback):
     def attach_eval_callback(self, callback: BaseCallback) -> None:
         """Remember the first ``EvalCallback`` in ``callback`` (searched through ``CallbackList``s)."""
         found = _find_eval_callback(callback)
-        if found is not None:
+        if found is not None and self._eval_callback is None:
             self._eval_callback = found
-            self._evals_seen = len(found.evaluations_results)
 
     def _on_training_start(self) -> None:
         self._steps_at_last_update = self.num_timesteps
@@ -151,10 +149,12 @@ class LambdaCallback(BaseCallback):
                 )
                 self._apply(float(mean_reward), self.num_timesteps - self._steps_at_last_update)
         else:
-            results = self._eval_callback.evaluations_results  # type: ignore[union-attr]
-            if len(results) > self._evals_seen:
-                self._evals_seen = len(results)
-                self._apply(float(np.mean(results[-1])), self.num_timesteps - self._steps_at_last_update)
+            evaluation = self._eval_callback
+            assert evaluation is not None
+            # This callback runs after the run's callbacks in the same step: an evaluation happened iff its
+            # schedule fired (EvalCallback evaluates when ``n_calls % eval_freq == 0``).
+            if evaluation.eval_freq > 0 and evaluation.n_calls > 0 and evaluation.n_calls % evaluation.eval_freq == 0:
+                self._apply(float(evaluation.last_mean_reward), self.num_timesteps - self._steps_at_last_update)
         return True
 
     def _update_from_episodes(self) -> None:

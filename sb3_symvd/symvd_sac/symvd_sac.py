@@ -188,7 +188,7 @@ class SymVDSAC(SAC):
         if self.teacher is not None and not isinstance(self.teacher, Teacher):
             self.teacher_spec, self.teacher = self.teacher, None  # a spec passed to `load(..., teacher=spec)`
         if self.teacher is None and self.teacher_spec is not None:
-            self.teacher = _make_teacher(self.teacher_spec)
+            self.teacher = _make_teacher(self.teacher_spec, self.env)
         if self.teacher is not None and not isinstance(self.replay_buffer, TeacherReplayBuffer):
             raise TypeError(
                 f"a teacher needs replay_buffer_class=TeacherReplayBuffer (or a subclass), got "
@@ -221,7 +221,8 @@ class SymVDSAC(SAC):
         return mask
 
     def _check_target_reward(self, target: float) -> None:
-        """``target`` must be finite and, if the env declares ``reward_range``, reachable within an episode."""
+        """``target`` must be finite and, if the env declares ``reward_range`` (Gymnasium >= 1.0 envs need not), lie
+        in ``reward_range * max_episode_steps`` (or in ``reward_range`` itself when the spec has no step limit)."""
         if not np.isfinite(target):
             raise ValueError(f"target_reward must be finite, got {target}")
         try:
@@ -229,12 +230,13 @@ class SymVDSAC(SAC):
         except AttributeError:
             return  # Gymnasium >= 1.0 envs need not declare it; nothing to check against.
         spec = self.env.get_attr("spec", indices=[0])[0]  # type: ignore[union-attr]
-        horizon = getattr(spec, "max_episode_steps", None) or 1
-        lo, hi = min(low * horizon, low), max(high * horizon, high)
+        horizon = getattr(spec, "max_episode_steps", None)
+        lo, hi = (low, high) if horizon is None else (min(low * horizon, low), max(high * horizon, high))
         if not lo <= target <= hi:
+            over = "(no max_episode_steps: taken as the return range)" if horizon is None else f"over {horizon} steps"
             raise ValueError(
                 f"target_reward={target} is outside the episode-return range [{lo}, {hi}] implied by the env's "
-                f"reward_range {(low, high)} over {horizon} steps"
+                f"reward_range {(low, high)} {over}"
             )
 
     @property
@@ -508,15 +510,16 @@ def distillation_loss(student_actions: th.Tensor, teacher_actions: th.Tensor, ma
     return (per_row * labelled).sum() / labelled.sum().clamp(min=1)
 
 
-def _make_teacher(spec: str | dict[str, Any]) -> Teacher:
+def _make_teacher(spec: str | dict[str, Any], env: Any) -> Teacher:
+    """Resolve a teacher spec with ``sb3_symvd.teachers.make_teacher`` (imported here: teachers may import SymVD)."""
     try:
-        from sb3_symvd.teachers import make_teacher  # noqa: PLC0415
+        from sb3_symvd.teachers.registry import make_teacher  # noqa: PLC0415
     except ImportError as err:
         raise ValueError(
             f"teacher spec {spec!r} needs sb3_symvd.teachers.make_teacher, which is not available; "
             "pass a Teacher instance instead"
         ) from err
-    return make_teacher(spec)
+    return make_teacher(spec, env=env)
 
 
 def _progress_bar(total: int, desc: str) -> Any:
