@@ -17,6 +17,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
 from typing import Any
 
 import json_numpy
@@ -120,12 +121,11 @@ class VLAClient:
             f"{last_error}. Is the server running (`python -m sb3_symvd.teachers serve ...` or OpenVLA's deploy.py)?"
         )
 
-    def _validate(self, action: np.ndarray) -> np.ndarray:
-        if action.ndim == 1:
-            action = action[None]
+    def _validate(self, answer: np.ndarray) -> np.ndarray:
+        action = answer[None] if answer.ndim == 1 else answer
         if action.ndim != 2 or action.shape[1] != VLA_ACTION_DIM or action.shape[0] < 1:
             raise VLAServerError(
-                f"{self.url} answered an action of shape {action.shape}; expected ({VLA_ACTION_DIM},) or "
+                f"{self.url} answered an action of shape {answer.shape}; expected ({VLA_ACTION_DIM},) or "
                 f"(chunk, {VLA_ACTION_DIM}) = [x, y, z, roll, pitch, yaw, gripper]"
             )
         if not np.all(np.isfinite(action)):
@@ -194,6 +194,11 @@ class OpenVLAInProcess:
     """
 
     def __init__(self, model_path: str, device: str = "cuda:0", dtype: str = "bfloat16", attn_implementation=None):
+        if model_path.startswith((".", "/", "~")) and not Path(model_path).expanduser().is_dir():
+            raise FileNotFoundError(
+                f"no OpenVLA checkpoint at {model_path}: pass a local directory holding the weights (config.json, "
+                "*.safetensors, the trust_remote_code modules) or a hub id on a machine with hub access"
+            )
         try:
             import torch
             from transformers import AutoModelForVision2Seq, AutoProcessor
@@ -280,7 +285,7 @@ class ActServer:
         return f"http://{host}:{port}"
 
     def start(self) -> ActServer:
-        self._thread = threading.Thread(target=self._httpd.serve_forever, name="ActServer", daemon=True)
+        self._thread = threading.Thread(target=self._httpd.serve_forever, args=(0.05,), name="ActServer", daemon=True)
         self._thread.start()
         return self
 
