@@ -1,5 +1,6 @@
 """sb3-symvd: symmetry-aware distillation into equivariant SAC students, for Stable-Baselines3."""
 
+import sb3_symvd.envs  # noqa: F401  (registers the symvd/* gymnasium ids)
 from sb3_symvd.symmetry import C4, ActionLayout, SymmetryGroup
 from sb3_symvd.symvd_sac import EquiCnnPolicy, SymVDSAC
 from sb3_symvd.teachers import PlannerTeacher, Teacher

@@ -1,0 +1,182 @@
+"""The Franka Panda arm of ``pybullet_data`` with its parallel gripper, driven in end-effector (TCP) space.
+
+Tool centre point (TCP): the ``panda_grasptarget`` link, between the finger pads. The gripper always points down;
+its yaw ``theta`` is the angle of the hand's x axis from world +x, and the fingers close along
+``(-sin theta, cos theta)`` (world +y at ``theta = 0``). The gripper is symmetric under a half turn, so yaws are
+equivalent modulo pi.
+
+Control: the target pose is solved with pybullet's damped IK (null space pulled toward a rest posture) and the
+seven arm joints follow it with position motors, their targets ramped linearly in joint space over the physics
+sub-steps of one action (a near-straight Cartesian path for moves of a few centimetres). The fingers are
+force-limited position motors; grasps hold by contact friction (no grasp constraint).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+
+ARM_JOINTS = tuple(range(7))
+FINGER_JOINTS = (9, 10)
+TCP_LINK = 11
+#: Largest distance between the finger pads (metres).
+MAX_OPENING = 0.08
+_REST = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, math.pi / 4)
+_DOWN_ROLL = math.pi
+
+
+class PandaRobot:
+    """A fixed-base Panda at the world origin in ``client``.
+
+    :param client: pybullet physics client id.
+    :param finger_force: force limit of each finger motor (N).
+    :param arm_force: force limit of each arm motor (N m).
+    """
+
+    def __init__(self, client: int, finger_force: float = 40.0, arm_force: float = 200.0):
+        self.client = client
+        self.finger_force = finger_force
+        self.arm_force = arm_force
+        path = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
+        self.body = pb.loadURDF(path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client)
+        self._kin_client = pb.connect(pb.DIRECT)
+        self._kin_body = pb.loadURDF(path, useFixedBase=True, physicsClientId=self._kin_client)
+        infos = [pb.getJointInfo(self.body, j, physicsClientId=client) for j in ARM_JOINTS]
+        self._lower = [i[8] for i in infos] + [0.0, 0.0]
+        self._upper = [i[9] for i in infos] + [0.04, 0.04]
+        self._ranges = [u - lo for u, lo in zip(self._upper, self._lower)]
+        self._rest = list(_REST) + [0.04, 0.04]
+        for finger in FINGER_JOINTS:
+            pb.changeDynamics(
+                self.body,
+                finger,
+                lateralFriction=1.5,
+                spinningFriction=0.01,
+                frictionAnchor=True,
+                physicsClientId=client,
+            )
+        self._arm_targets = np.array(_REST)
+        self._opening_target = MAX_OPENING
+
+    # ------------------------------------------------------------------------------------------- kinematics
+    def inverse_kinematics(self, position: np.ndarray, yaw: float, seed: np.ndarray | None = None) -> np.ndarray:
+        """Arm joint positions ``(7,)`` that put the TCP at ``position`` pointing down with ``yaw``.
+
+        Solved on a private kinematic copy of the arm: a null-space solve toward the rest posture (within joint
+        limits) seeded at ``seed`` (default: the current arm state), then a plain damped solve seeded at that
+        solution (the null-space solve alone leaves errors of up to ~1 cm)."""
+        seed = self.arm_positions() if seed is None else seed
+        for joint, value in zip(ARM_JOINTS, seed):
+            pb.resetJointState(self._kin_body, joint, value, physicsClientId=self._kin_client)
+        orientation = pb.getQuaternionFromEuler([_DOWN_ROLL, 0.0, yaw])
+        q = pb.calculateInverseKinematics(
+            self._kin_body,
+            TCP_LINK,
+            list(position),
+            orientation,
+            lowerLimits=self._lower,
+            upperLimits=self._upper,
+            jointRanges=self._ranges,
+            restPoses=self._rest,
+            maxNumIterations=30,
+            residualThreshold=1e-5,
+            physicsClientId=self._kin_client,
+        )
+        for joint, value in zip(ARM_JOINTS, q):
+            pb.resetJointState(self._kin_body, joint, value, physicsClientId=self._kin_client)
+        q = pb.calculateInverseKinematics(
+            self._kin_body,
+            TCP_LINK,
+            list(position),
+            orientation,
+            maxNumIterations=30,
+            residualThreshold=1e-6,
+            physicsClientId=self._kin_client,
+        )
+        return np.asarray(q[:7])
+
+    def tcp_pose(self) -> tuple[np.ndarray, float]:
+        """The measured TCP position ``(3,)`` and yaw (radians, in ``(-pi, pi]``)."""
+        state = pb.getLinkState(self.body, TCP_LINK, computeForwardKinematics=True, physicsClientId=self.client)
+        x_axis = np.asarray(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)[:, 0]
+        return np.asarray(state[4]), math.atan2(x_axis[1], x_axis[0])
+
+    def opening(self) -> float:
+        """Measured distance between the finger pads (metres)."""
+        states = pb.getJointStates(self.body, FINGER_JOINTS, physicsClientId=self.client)
+        return float(states[0][0] + states[1][0])
+
+    def arm_positions(self) -> np.ndarray:
+        return np.array([s[0] for s in pb.getJointStates(self.body, ARM_JOINTS, physicsClientId=self.client)])
+
+    # ---------------------------------------------------------------------------------------------- control
+    def teleport(self, position: np.ndarray, yaw: float, opening: float) -> None:
+        """Put the gripper at a pose instantly (resets; zero joint velocities), solving IK from the rest posture."""
+        q = self.inverse_kinematics(position, yaw, seed=np.array(_REST))
+        for _ in range(2):  # refine from the previous solution: precise and independent of the history
+            q = self.inverse_kinematics(position, yaw, seed=q)
+        for joint, value in zip(ARM_JOINTS, q):
+            pb.resetJointState(self.body, joint, value, physicsClientId=self.client)
+        for finger in FINGER_JOINTS:
+            pb.resetJointState(self.body, finger, opening / 2, physicsClientId=self.client)
+        self._arm_targets = q
+        self.set_gripper(opening)
+        self._drive_arm(q)
+
+    def set_gripper(self, opening: float) -> None:
+        """Command the distance between the finger pads (clipped to ``[0, MAX_OPENING]``)."""
+        self._opening_target = float(np.clip(opening, 0.0, MAX_OPENING))
+        pb.setJointMotorControlArray(
+            self.body,
+            FINGER_JOINTS,
+            pb.POSITION_CONTROL,
+            targetPositions=[self._opening_target / 2] * 2,
+            forces=[self.finger_force] * 2,
+            physicsClientId=self.client,
+        )
+
+    def plan_arm(self, position: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+        """Start and goal joint targets for moving the TCP to ``position``/``yaw``."""
+        return self._arm_targets.copy(), self.inverse_kinematics(position, yaw)
+
+    def drive_arm(self, joint_targets: np.ndarray) -> None:
+        """Set the arm motors' targets (used per physics sub-step while ramping)."""
+        self._arm_targets = np.asarray(joint_targets, dtype=np.float64)
+        self._drive_arm(self._arm_targets)
+
+    def _drive_arm(self, q: np.ndarray) -> None:
+        pb.setJointMotorControlArray(
+            self.body,
+            ARM_JOINTS,
+            pb.POSITION_CONTROL,
+            targetPositions=list(q),
+            forces=[self.arm_force] * 7,
+            positionGains=[0.3] * 7,
+            physicsClientId=self.client,
+        )
+
+    # -------------------------------------------------------------------------------------------- contacts
+    def finger_contacts(self, body: int) -> tuple[list, list]:
+        """Contact points of the left and right finger with ``body``."""
+        left, right = (
+            pb.getContactPoints(bodyA=self.body, bodyB=body, linkIndexA=finger, physicsClientId=self.client)
+            for finger in FINGER_JOINTS
+        )
+        return list(left), list(right)
+
+    def is_holding(self, body: int, max_normal_z: float = 0.5) -> bool:
+        """Both fingers touch ``body`` with nearly horizontal contact normals (the reference's holding test)."""
+        left, right = self.finger_contacts(body)
+
+        def horizontal(points: list) -> bool:
+            return any(abs(pt[7][2]) < max_normal_z for pt in points)
+
+        return horizontal(left) and horizontal(right)
+
+    def close(self) -> None:
+        if pb.isConnected(self._kin_client):
+            pb.disconnect(self._kin_client)
