@@ -71,12 +71,12 @@ class TeacherReplayBuffer(ReplayBuffer):
         self.obs_storage = obs_storage
         self.obs_space = observation_space
         self._quant_low, self._quant_step = _quantisation(observation_space, obs_storage, obs_bounds)
-        storage_dtype = {"auto": observation_space.dtype, "float32": np.float32, "float16": np.float16}.get(
-            obs_storage, np.uint8
-        )
-        storage_space = spaces.Box(-np.inf, np.inf, observation_space.shape, dtype=storage_dtype)
-        if storage_dtype == np.uint8:
+        if obs_storage == "auto":
+            storage_space = observation_space
+        elif obs_storage == "uint8":
             storage_space = spaces.Box(0, 255, observation_space.shape, dtype=np.uint8)
+        else:
+            storage_space = spaces.Box(-np.inf, np.inf, observation_space.shape, dtype=np.dtype(obs_storage))
         # SB3 refuses optimize_memory_usage with timeouts because it loses the last observation of an episode;
         # this buffer keeps those aside (``_episode_end_obs``), so the combination is fine here.
         super().__init__(
