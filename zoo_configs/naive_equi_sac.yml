@@ -5,6 +5,7 @@ symvd/BlockInBowl-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
@@ -12,6 +13,7 @@ symvd/BlockInBowl-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -19,6 +21,7 @@ symvd/BlockInBowl-v0:
   n_envs: 5
   n_timesteps: 20000
   policy: EquiCnnPolicy
+  policy_kwargs: {encoder: reference, n_hidden: 64}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -28,6 +31,7 @@ symvd/BlockPulling-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
@@ -35,6 +39,7 @@ symvd/BlockPulling-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -42,6 +47,7 @@ symvd/BlockPulling-v0:
   n_envs: 5
   n_timesteps: 20000
   policy: EquiCnnPolicy
+  policy_kwargs: {encoder: reference, n_hidden: 64}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -51,6 +57,7 @@ symvd/BlockPushing-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
@@ -58,6 +65,7 @@ symvd/BlockPushing-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -65,6 +73,7 @@ symvd/BlockPushing-v0:
   n_envs: 5
   n_timesteps: 20000
   policy: EquiCnnPolicy
+  policy_kwargs: {encoder: reference, n_hidden: 64}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -74,6 +83,7 @@ symvd/BlockReaching-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
@@ -81,6 +91,7 @@ symvd/BlockReaching-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -88,6 +99,7 @@ symvd/BlockReaching-v0:
   n_envs: 5
   n_timesteps: 20000
   policy: EquiCnnPolicy
+  policy_kwargs: {encoder: reference, n_hidden: 64}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -97,6 +109,7 @@ symvd/BlockStacking-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
@@ -104,6 +117,7 @@ symvd/BlockStacking-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -111,6 +125,7 @@ symvd/BlockStacking-v0:
   n_envs: 5
   n_timesteps: 20000
   policy: EquiCnnPolicy
+  policy_kwargs: {encoder: reference, n_hidden: 64}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -120,6 +135,7 @@ symvd/DrawerOpening-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
@@ -127,6 +143,7 @@ symvd/DrawerOpening-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -134,6 +151,7 @@ symvd/DrawerOpening-v0:
   n_envs: 5
   n_timesteps: 20000
   policy: EquiCnnPolicy
+  policy_kwargs: {encoder: reference, n_hidden: 64}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -143,6 +161,7 @@ symvd/ObjectPicking-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
@@ -150,6 +169,7 @@ symvd/ObjectPicking-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -157,6 +177,7 @@ symvd/ObjectPicking-v0:
   n_envs: 5
   n_timesteps: 20000
   policy: EquiCnnPolicy
+  policy_kwargs: {encoder: reference, n_hidden: 64}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01

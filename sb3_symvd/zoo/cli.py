@@ -16,6 +16,7 @@ Added on top of rl-zoo3:
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -109,6 +110,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     except ValueError as error:
         raise ZooConfigError(str(error)) from None
     register(search_space)
+    importlib.import_module("sb3_symvd.envs")  # registers the symvd/ env ids before rl-zoo3 checks --env
 
     if command == "enjoy":
         from rl_zoo3.enjoy import enjoy

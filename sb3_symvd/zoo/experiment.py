@@ -20,7 +20,9 @@ import optuna
 import yaml
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+from rl_zoo3.utils import get_class_by_name
 
+from sb3_symvd.zoo.errors import ZooConfigError
 from sb3_symvd.zoo.report import open_storage, write_study_report
 
 #: The paper evaluates every 500 training steps; trials are evaluated (and pruned) at the same period.
@@ -28,30 +30,55 @@ PAPER_EVAL_FREQ = 500
 
 
 def check_env_entry(config: str, env_id: str) -> None:
-    """Raise ``ValueError`` if the YAML file ``config`` has neither an ``env_id`` entry nor a ``default`` one."""
+    """Raise :class:`ZooConfigError` if the YAML file ``config`` has no ``env_id`` entry and no ``default`` one."""
     if not config.endswith((".yml", ".yaml")):
         return  # python configs: rl-zoo3 reports a missing entry itself
     path = Path(config)
     if not path.is_file():
-        raise FileNotFoundError(f"hyperparameter file {config} not found (expected a YAML file keyed by env id)")
+        raise ZooConfigError(f"hyperparameter file {config} not found (expected a YAML file keyed by env id)")
     entries = yaml.safe_load(path.read_text()) or {}
     if env_id not in entries and "default" not in entries:
         known = sorted(map(str, entries))
-        raise ValueError(
+        raise ZooConfigError(
             f"env id {env_id!r} has no entry in {config}; it has entries for {known}. "
             f"Add an entry '{env_id}:' to that file or pass -conf with a file that has one."
         )
 
 
 def check_teacher(spec: Any) -> None:
-    """Resolve a YAML ``teacher:`` spec once, so that an unknown spec fails before any env or model is built."""
-    if spec is None:
-        return
-    from sb3_symvd import teachers
+    """Validate a ``teacher:`` spec (nothing is built or loaded), so that a bad one fails before any env or model."""
+    from sb3_symvd.teachers import Teacher, parse_teacher_spec
 
-    make_teacher = getattr(teachers, "make_teacher", None)
-    if make_teacher is not None:
-        make_teacher(spec)
+    if spec is None or isinstance(spec, Teacher):
+        return
+    try:
+        parse_teacher_spec(spec)
+    except (ValueError, TypeError) as error:
+        raise ZooConfigError(f"bad teacher spec {spec!r} in the hyperparameters: {error}") from None
+
+
+#: ``policy_kwargs`` keys whose value is a class; a ``"module.ClassName"`` string there is imported.
+CLASS_POLICY_KWARGS = ("features_extractor_class", "activation_fn", "optimizer_class")
+
+
+def import_policy_classes(policy_kwargs: Any) -> Any:
+    """``policy_kwargs`` with ``"module.ClassName"`` strings of :data:`CLASS_POLICY_KWARGS` keys imported.
+
+    rl-zoo3 can only ``eval`` a whole ``policy_kwargs`` string; this lets the YAML keep a plain dict instead.
+    """
+    if not isinstance(policy_kwargs, dict):
+        return policy_kwargs
+    resolved = dict(policy_kwargs)
+    for key in CLASS_POLICY_KWARGS:
+        name = resolved.get(key)
+        if isinstance(name, str):
+            try:
+                resolved[key] = get_class_by_name(name)
+            except (ImportError, AttributeError, ValueError) as error:
+                raise ZooConfigError(
+                    f"policy_kwargs.{key}: cannot import {name!r} ({error}); expected 'package.module.ClassName'"
+                ) from None
+    return resolved
 
 
 class ZooExperimentManager(ExperimentManager):
@@ -60,7 +87,7 @@ class ZooExperimentManager(ExperimentManager):
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
         check_env_entry(self.config, self.env_name.gym_id)
         if self.optimize_hyperparameters and self.algo not in HYPERPARAMS_SAMPLER:
-            raise ValueError(
+            raise ZooConfigError(
                 f"--optimize: rl-zoo3 has no hyperparameter sampler for algo {self.algo!r}; the K_P/K_D sampler is "
                 f"registered for the adaptive-lambda configurations, samplers exist for {sorted(HYPERPARAMS_SAMPLER)}"
             )
@@ -73,6 +100,11 @@ class ZooExperimentManager(ExperimentManager):
         # a copy: the model constructor later adds keys to the nested dicts (SB3 puts use_sde in policy_kwargs)
         self.base_hyperparams = copy.deepcopy(dict(saved_hyperparams))
         return hyperparams, saved_hyperparams
+
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):  # type: ignore[override]
+        if "policy_kwargs" in hyperparams:
+            hyperparams = {**hyperparams, "policy_kwargs": import_policy_classes(hyperparams["policy_kwargs"])}
+        return super()._preprocess_hyperparams(hyperparams)
 
     def default_storage(self) -> str:
         """The embedded default: a SQLite file in the algorithm's log folder."""

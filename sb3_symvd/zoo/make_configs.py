@@ -7,7 +7,9 @@ so that a zoo run and an experiment-runner run of the same configuration use the
     python -m sb3_symvd.zoo.make_configs            # (re)write zoo_configs/*.yml and zoo_configs/cpu/*.yml
     python -m sb3_symvd.zoo.make_configs --check    # exit 1 if a file differs from what would be written
 
-Keys the presets leave to SB3 defaults get the reference Equi-SAC values of :data:`REFERENCE_SAC_KWARGS`.
+Keys the presets leave to SB3 defaults get the reference Equi-SAC values of :data:`REFERENCE_SAC_KWARGS`. Classes in
+``policy_kwargs`` (e.g. ``features_extractor_class``) are written as ``module.ClassName`` strings, which
+:class:`~sb3_symvd.zoo.experiment.ZooExperimentManager` imports back (no ``eval``).
 """
 
 from __future__ import annotations
@@ -56,7 +58,12 @@ def _policy_kwargs(preset_name: str, preset: Preset, equivariant: bool) -> dict[
         kwargs = preset.equi_policy_kwargs or (CPU_PRESET_POLICY_KWARGS["cpu"] if preset_name == "cpu" else {})
     else:
         kwargs = preset.cnn_policy_kwargs
-    return dict(kwargs)
+    return {key: _dotted_name(value) if isinstance(value, type) else value for key, value in kwargs.items()}
+
+
+def _dotted_name(cls: type) -> str:
+    """``module.ClassName``: how a class goes into the YAML (imported back by the zoo entry point, never eval'd)."""
+    return f"{cls.__module__}.{cls.__qualname__}"
 
 
 def zoo_entry(algo: str, task: str, preset_name: str) -> dict[str, Any]:
@@ -78,9 +85,8 @@ def zoo_entry(algo: str, task: str, preset_name: str) -> dict[str, Any]:
         for key in _SYMVD_ONLY:
             entry.pop(key, None)
         return entry
-    teacher = {k: (v.format(task=task) if isinstance(v, str) else v) for k, v in preset.teacher.items()}
     entry.update(
-        teacher=teacher,
+        teacher=preset.teacher_for(task),
         distill=configuration.distill,
         lambda_schedule=configuration.lambda_schedule,
         **PAPER_DISTILL_KWARGS,

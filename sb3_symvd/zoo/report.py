@@ -40,7 +40,9 @@ class StudyReport:
     def summary(self) -> str:
         lines = [f"trials: {self.n_complete} complete, {self.n_pruned} pruned"]
         if self.best_value is not None:
-            best = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in self.best_hyperparams.items())
+            best = ", ".join(
+                f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in self.best_hyperparams.items()
+            )
             lines.append(f"best value {self.best_value:.4g}: {best}")
         lines += [f"{name}: {path}" for name, path in self.files.items()]
         lines += self.notes

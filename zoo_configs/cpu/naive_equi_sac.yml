@@ -5,6 +5,7 @@ symvd/BlockInBowl-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -12,6 +13,7 @@ symvd/BlockInBowl-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -29,6 +31,7 @@ symvd/BlockPulling-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -36,6 +39,7 @@ symvd/BlockPulling-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -53,6 +57,7 @@ symvd/BlockPushing-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -60,6 +65,7 @@ symvd/BlockPushing-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -77,6 +83,7 @@ symvd/BlockReaching-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -84,6 +91,7 @@ symvd/BlockReaching-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -101,6 +109,7 @@ symvd/BlockStacking-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -108,6 +117,7 @@ symvd/BlockStacking-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -125,6 +135,7 @@ symvd/DrawerOpening-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -132,6 +143,7 @@ symvd/DrawerOpening-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
@@ -149,6 +161,7 @@ symvd/ObjectPicking-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -156,6 +169,7 @@ symvd/ObjectPicking-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0

@@ -5,6 +5,7 @@ symvd/BlockInBowl-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -12,6 +13,7 @@ symvd/BlockInBowl-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: constant
   learning_rate: 0.001
   learning_starts: 0
@@ -19,6 +21,12 @@ symvd/BlockInBowl-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -28,6 +36,7 @@ symvd/BlockPulling-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -35,6 +44,7 @@ symvd/BlockPulling-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: constant
   learning_rate: 0.001
   learning_starts: 0
@@ -42,6 +52,12 @@ symvd/BlockPulling-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -51,6 +67,7 @@ symvd/BlockPushing-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -58,6 +75,7 @@ symvd/BlockPushing-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: constant
   learning_rate: 0.001
   learning_starts: 0
@@ -65,6 +83,12 @@ symvd/BlockPushing-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -74,6 +98,7 @@ symvd/BlockReaching-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -81,6 +106,7 @@ symvd/BlockReaching-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: constant
   learning_rate: 0.001
   learning_starts: 0
@@ -88,6 +114,12 @@ symvd/BlockReaching-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -97,6 +129,7 @@ symvd/BlockStacking-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -104,6 +137,7 @@ symvd/BlockStacking-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: constant
   learning_rate: 0.001
   learning_starts: 0
@@ -111,6 +145,12 @@ symvd/BlockStacking-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -120,6 +160,7 @@ symvd/DrawerOpening-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -127,6 +168,7 @@ symvd/DrawerOpening-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: constant
   learning_rate: 0.001
   learning_starts: 0
@@ -134,6 +176,12 @@ symvd/DrawerOpening-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -143,6 +191,7 @@ symvd/ObjectPicking-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
+  ema_factor: 0.05
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 64}
   gamma: 0.99
@@ -150,6 +199,7 @@ symvd/ObjectPicking-v0:
   kd: 0.0001
   kp: 3.0e-05
   lambda_init: 1.0
+  lambda_max: 1.0
   lambda_schedule: constant
   learning_rate: 0.001
   learning_starts: 0
@@ -157,6 +207,12 @@ symvd/ObjectPicking-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01

@@ -13,6 +13,12 @@ symvd/BlockInBowl-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -28,6 +34,12 @@ symvd/BlockPulling-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -43,6 +55,12 @@ symvd/BlockPushing-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -58,6 +76,12 @@ symvd/BlockReaching-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -73,6 +97,12 @@ symvd/BlockStacking-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -88,6 +118,12 @@ symvd/DrawerOpening-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -103,6 +139,12 @@ symvd/ObjectPicking-v0:
   n_envs: 1
   n_timesteps: 3000
   policy: CnnPolicy
+  policy_kwargs:
+    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    net_arch:
+      pi: []
+      qf: [64]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1

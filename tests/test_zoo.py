@@ -1,0 +1,205 @@
+"""rl-zoo3 integration: real rl-zoo3 train/enjoy/--optimize, real Optuna storages, on the smallest real task.
+
+Runs are shrunk (tiny image and network, a few hundred steps, 2 demonstration episodes) by writing a copy of the
+shipped ``zoo_configs/cpu/symvd_sac.yml`` entry with smaller values, so the shipped YAML is what gets exercised.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import optuna
+import pytest
+import yaml
+from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
+from rl_zoo3.utils import ALGOS
+from stable_baselines3 import SAC
+
+import sb3_symvd.envs  # noqa: F401  (registers the symvd/ ids)
+from sb3_symvd import SymVDSAC
+from sb3_symvd.experiments.configs import TASKS
+from sb3_symvd.teachers import parse_teacher_spec
+from sb3_symvd.zoo import PDSearchSpace, ZooConfigError, parse_search_space, register
+from sb3_symvd.zoo.cli import main
+from sb3_symvd.zoo.make_configs import ZOO_ALGO_CONFIGURATIONS
+from sb3_symvd.zoo.make_configs import main as make_configs_main
+from sb3_symvd.zoo.sampler import FloatRange, convert_pd_params
+
+REPO = Path(__file__).resolve().parents[1]
+ENV_ID = "symvd/BlockReaching-v0"
+#: The shrunk settings of every run here (smallest image the equivariant encoder is exact on, 4 regular fields).
+SMALL = {
+    "n_timesteps": 200,
+    "n_envs": 1,
+    "n_demo_episodes": 2,
+    "buffer_size": 2000,
+    "batch_size": 16,
+    "env_kwargs": {"obs_size": 32},
+    "policy_kwargs": {"n_hidden": 4, "encoder": "reference"},
+}
+ZOO_FLAGS = ["--seed", "0", "--verbose", "0", "--eval-episodes", "1", "--num-threads", "1"]
+
+
+def small_config(tmp_path: Path, algo: str = "symvd_sac", **overrides) -> Path:
+    """A copy of the shipped CPU entry of ``algo`` for ENV_ID with :data:`SMALL` and ``overrides`` applied."""
+    entry = yaml.safe_load((REPO / "zoo_configs" / "cpu" / f"{algo}.yml").read_text())[ENV_ID]
+    entry.update(SMALL, **overrides)
+    path = tmp_path / f"{algo}.yml"
+    path.write_text(yaml.safe_dump({ENV_ID: entry}))
+    return path
+
+
+def run_dirs(log_folder: Path, algo: str) -> list[Path]:
+    return sorted((log_folder / algo).glob(f"{ENV_ID.replace('/', '-')}_*"))
+
+
+# ------------------------------------------------------------------------------------------- configs and registry
+def test_zoo_configs_are_generated_from_the_experiment_presets():
+    assert make_configs_main(["--check"]) == 0, "zoo_configs/ is stale: run python -m sb3_symvd.zoo.make_configs"
+
+
+@pytest.mark.parametrize("preset_folder", [".", "cpu"])
+@pytest.mark.parametrize("algo", sorted(ZOO_ALGO_CONFIGURATIONS))
+def test_every_config_covers_every_task_with_valid_keys(algo, preset_folder):
+    register()
+    entries = yaml.safe_load((REPO / "zoo_configs" / preset_folder / f"{algo}.yml").read_text())
+    assert sorted(entries) == sorted(TASKS.values())
+    algo_class = ALGOS[algo]
+    assert algo_class is (SAC if algo == "sac" else SymVDSAC)
+    accepted = set(inspect.signature(algo_class.__init__).parameters)
+    zoo_keys = {"n_timesteps", "n_envs", "env_kwargs", "policy_kwargs"}  # consumed by rl-zoo3 itself
+    for env_id, entry in entries.items():
+        unknown = set(entry) - accepted - zoo_keys
+        assert not unknown, f"{algo} {env_id}: keys {unknown} are not arguments of {algo_class.__name__}"
+        if "teacher" in entry:
+            parse_teacher_spec(entry["teacher"])
+    if algo != "sac":
+        values = next(iter(entries.values()))
+        assert (values["lambda_init"], values["target_alpha"], values["n_demo_episodes"]) == (1.0, 1.05, 100)
+    reference = {"learning_rate": 1e-3, "batch_size": 64, "tau": 0.01, "gamma": 0.99, "ent_coef": "auto_0.01"}
+    assert {k: next(iter(entries.values()))[k] for k in reference} == reference
+
+
+def test_register_adds_algorithms_and_pd_sampler():
+    names = register()
+    assert {"symvd_sac", "naive_sac", "naive_equi_sac", "naive_sac_const"} <= set(names)
+    assert all(ALGOS[n] is SymVDSAC for n in ("symvd_sac", "naive_sac", "naive_equi_sac", "naive_sac_const"))
+    assert isinstance(HYPERPARAMS_SAMPLER["symvd_sac"], PDSearchSpace)
+    assert "naive_sac_const" not in HYPERPARAMS_SAMPLER  # constant lambda: nothing for K_P/K_D to tune
+
+
+# ---------------------------------------------------------------------------------------------------- sampler
+def test_pd_sampler_signs_and_converter():
+    params = {"kp_abs": 2e-4, "kp_sign": "reference", "kd": 1e-3, "lambda_max": 2.0, "ema_factor": 0.1}
+    assert PDSearchSpace()(optuna.trial.FixedTrial(params), 5, 1, {}) == {
+        "kp": -2e-4,
+        "kd": 1e-3,
+        "lambda_max": 2.0,
+        "ema_factor": 0.1,
+    }
+    assert convert_pd_params({**params, "kp_sign": "paper"})["kp"] == 2e-4
+    space = parse_search_space(["kp=1e-5,1e-4", "lambda_max=1,3"], kp_sign="paper")
+    assert space.kp == FloatRange(1e-5, 1e-4, log=True) and space.lambda_max == FloatRange(1, 3)
+    assert space.kp_signs == ("paper",)
+
+
+@pytest.mark.parametrize(
+    ("items", "kp_sign", "message"),
+    [
+        (["kp=1e-3,1e-3"], "both", "empty search range for 'kp'"),
+        (["kd=1e-2,1e-4"], "both", "empty search range for 'kd'"),
+        (["ema_factor=0,0.1"], "both", "log-scaled, so low must be > 0"),
+        (["gamma=0.9,0.99"], "both", "expected NAME=LOW,HIGH with NAME in"),
+        (["kp=small,big"], "both", "expected two numbers"),
+        (None, "sideways", "unknown --kp-sign"),
+    ],
+)
+def test_bad_search_space_is_a_clear_error(items, kp_sign, message):
+    with pytest.raises(ValueError, match=message):
+        parse_search_space(items, kp_sign)
+
+
+# -------------------------------------------------------------------------------------- errors before training
+def test_bad_input_fails_before_anything_is_built(tmp_path):
+    logs = tmp_path / "logs"
+    base = ["train", "--algo", "symvd_sac", "--env", ENV_ID, "-f", str(logs), *ZOO_FLAGS]
+    bad_teacher = small_config(tmp_path, teacher={"kind": "oracle_of_delphi"})
+    with pytest.raises(ZooConfigError, match=r"unknown teacher kind 'oracle_of_delphi'.*valid kinds"):
+        main([*base, "-conf", str(bad_teacher)])
+
+    other_env = tmp_path / "other_env.yml"
+    other_env.write_text(yaml.safe_dump({"symvd/BlockPulling-v0": {"n_timesteps": 10, "policy": "EquiCnnPolicy"}}))
+    with pytest.raises(ZooConfigError, match=rf"env id '{ENV_ID}' has no entry in .*BlockPulling"):
+        main([*base, "-conf", str(other_env)])
+
+    with pytest.raises(ZooConfigError, match="empty search range for 'kd'"):
+        main(["optimize", "--search-space", "kd=1e-3,1e-5", *base[1:], "-conf", str(small_config(tmp_path))])
+
+    with pytest.raises(ZooConfigError, match="no hyperparameter sampler for algo 'naive_sac_const'"):
+        main(["optimize", "--algo", "naive_sac_const", "--env", ENV_ID, "-f", str(logs), "--preset", "cpu"])
+    assert not run_dirs(logs, "symvd_sac") and not run_dirs(logs, "naive_sac_const"), "a run folder was created"
+
+
+# ------------------------------------------------------------------------------------------- train, enjoy, tune
+def test_train_from_yaml_then_enjoy(tmp_path, capsys):
+    logs = tmp_path / "logs"
+    config = small_config(tmp_path)
+    main(["train", "--algo", "symvd_sac", "--env", ENV_ID, "-conf", str(config), "-f", str(logs), *ZOO_FLAGS])
+    (run,) = run_dirs(logs, "symvd_sac")
+    model_path = run / f"{ENV_ID.replace('/', '-')}.zip"
+    model = SymVDSAC.load(model_path, device="cpu")
+    assert model.num_timesteps == SMALL["n_timesteps"]
+    assert (model.distill, model.lambda_schedule) == ("symmetric", "pd")
+    assert model.teacher_reward is not None  # the 2 demonstration episodes were collected
+
+    capsys.readouterr()
+    main(["enjoy", "--algo", "symvd_sac", "--env", ENV_ID, "-f", str(logs), "--no-render", "-n", "60"])
+    out = capsys.readouterr().out
+    assert f"Loading {model_path}" in out
+    assert "Episode Length" in out  # at least one full episode ran
+
+
+def test_optimize_two_trials_in_default_sqlite_storage(tmp_path):
+    logs = tmp_path / "logs"
+    config = small_config(tmp_path)
+    main(
+        ["optimize", "--algo", "symvd_sac", "--env", ENV_ID, "-conf", str(config), "-f", str(logs), *ZOO_FLAGS]
+        + ["--n-trials", "2", "--n-startup-trials", "1", "--pruner", "none"]
+    )
+    db = logs / "symvd_sac" / "optuna.db"
+    study_name = f"symvd_sac_{ENV_ID.replace('/', '-')}"
+    study = optuna.load_study(study_name=study_name, storage=f"sqlite:///{db}")
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 2
+    prefix = logs / "symvd_sac" / study_name
+    best = yaml.safe_load(prefix.with_name(prefix.name + "_best.yml").read_text())[ENV_ID]
+    assert best["kd"] == study.best_params["kd"]
+    assert abs(best["kp"]) == study.best_params["kp_abs"]
+    assert best["distill"] == "symmetric" and best["n_timesteps"] == SMALL["n_timesteps"]
+    assert prefix.with_name(prefix.name + "_history.png").stat().st_size > 0
+
+
+def test_two_worker_processes_share_one_journal_study(tmp_path):
+    logs = tmp_path / "logs"
+    config = small_config(tmp_path)
+    storage = tmp_path / "shared" / "study.log"
+    command = [sys.executable, "-m", "sb3_symvd.zoo", "optimize", "--algo", "symvd_sac", "--env", ENV_ID]
+    command += ["-conf", str(config), "-f", str(logs), *ZOO_FLAGS, "--n-trials", "1", "--pruner", "none"]
+    command += ["--storage", str(storage), "--study-name", "shared_pd"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    workers = [  # rl-zoo3 takes the last --seed
+        subprocess.Popen([*command, "--seed", str(seed)], env=env, stdout=subprocess.PIPE, text=True) for seed in (1, 2)
+    ]
+    outputs = [w.communicate(timeout=240)[0] for w in workers]
+    assert [w.returncode for w in workers] == [0, 0], outputs
+    backend = optuna.storages.journal.JournalFileBackend(str(storage))
+    study = optuna.load_study(study_name="shared_pd", storage=optuna.storages.JournalStorage(backend))
+    assert len(study.trials) == 2
+    assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+    best = study.best_params
+    assert {"kp_abs", "kp_sign", "kd"} <= set(best)
+    assert any(f"kd={best['kd']:.4g}" in out for out in outputs), "the best K_P/K_D is not reported"
