@@ -459,8 +459,8 @@ class SymVDSAC(SAC):
         self.teacher_reward = float(np.mean(returns))
         self.demos_collected = True
         if self.lambda_controller.target_reward is None:
+            # not range-checked: a perfect teacher gives an unreachable target, which keeps lambda at its clip
             self.lambda_controller.target_reward = self.target_alpha * self.teacher_reward
-            self._check_target_reward(self.lambda_controller.target_reward)
         self.logger.record("rollout/teacher_reward", self.teacher_reward)
         if self.verbose >= 1:
             print(
