@@ -49,7 +49,7 @@ Writing a task (subclass API)
     Class attributes ``task_name`` and ``instruction``. Override:
 
     * ``_build_scene()`` - once, in ``__init__``: create the task's bodies with :meth:`add_block` /
-      :meth:`add_body` (physics body + its heightmap twin) and render-only markers with :meth:`add_marker`.
+      :meth:`add_body` (physics body + its heightmap twin) and visual-only markers (goal pads) with :meth:`add_marker`.
     * ``_reset_scene(rng)`` - every reset: place the bodies (``place_body``, ``sample_positions``) using only
       ``rng`` (a ``np.random.Generator``) so that the scene is seeded; the distribution must be invariant under
       quarter turns about ``WORKSPACE_CENTRE`` (sample in a centred square and uniform yaws).
@@ -137,6 +137,8 @@ class ManipulationEnv(gym.Env):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 5}
     task_name: ClassVar[str] = ""
     instruction: ClassVar[str] = ""
+    workspace: ClassVar[np.ndarray] = WORKSPACE
+    workspace_centre: ClassVar[np.ndarray] = WORKSPACE_CENTRE
     #: Sampling defaults (DESIGN.md section 6): object centres this far apart and from the workspace edge.
     min_object_distance: ClassVar[float] = 0.12
     edge_padding: ClassVar[float] = 0.12
@@ -183,6 +185,7 @@ class ManipulationEnv(gym.Env):
         self.robot = PandaRobot(self.client)
         self.objects: list[int] = []
         self._active: list[int] = []
+        self._markers: list[tuple[int, int]] = []
         self._build_scene()
         self._snapshot = pb.saveState(physicsClientId=self.client)
         self._yaw = 0.0
@@ -255,9 +258,16 @@ class ManipulationEnv(gym.Env):
         return self.add_body(create)
 
     def add_marker(self, create: Callable[[int], int]) -> int:
-        """A render-only body (drawn in the heightmap, absent from physics), e.g. a goal pad; place it with
-        ``self.camera.set_pose(marker, position)``. Returns its id in the render client."""
-        return self.camera.add_twin(create)
+        """A visual-only body (no collision shape, no physics), e.g. a goal pad: drawn in the heightmap and in the
+        front view, but not an object. ``create(client)`` must build it without a collision shape. Place it with
+        :meth:`set_marker_pose`. Returns a marker handle."""
+        self._markers.append((create(self.client), self.camera.add_twin(create)))
+        return len(self._markers) - 1
+
+    def set_marker_pose(self, marker: int, position, orientation=(0.0, 0.0, 0.0, 1.0)) -> None:
+        body, twin = self._markers[marker]
+        pb.resetBasePositionAndOrientation(body, list(position), orientation, physicsClientId=self.client)
+        self.camera.set_pose(twin, position, orientation)
 
     def place_body(self, body: int, position, yaw: float = 0.0) -> None:
         """Put a body at rest at ``position`` (3,) with ``yaw`` about +z."""
@@ -296,6 +306,12 @@ class ManipulationEnv(gym.Env):
                 return points
         raise RuntimeError(f"could not place {n} objects {min_distance} m apart with padding {padding} m")
 
+    def in_sampling_square(self, xy, padding: float | None = None) -> bool:
+        """Whether planar points ``(..., 2)`` lie in the workspace square shrunk by ``padding`` (``edge_padding``)."""
+        padding = self.edge_padding if padding is None else padding
+        xy = np.asarray(xy)
+        return bool(np.all((xy >= WORKSPACE[:2, 0] + padding) & (xy <= WORKSPACE[:2, 1] - padding)))
+
     def body_position(self, body: int) -> np.ndarray:
         return np.asarray(pb.getBasePositionAndOrientation(body, physicsClientId=self.client)[0])
 
@@ -306,8 +322,9 @@ class ManipulationEnv(gym.Env):
     def body_yaw(self, body: int) -> float:
         return pb.getEulerFromQuaternion(self.body_pose(body)[1])[2]
 
-    def in_contact(self, body_a: int, body_b: int) -> bool:
-        return len(pb.getContactPoints(body_a, body_b, physicsClientId=self.client)) > 0
+    def bodies_touch(self, body_a: int, body_b: int, distance: float = 0.002) -> bool:
+        """Whether two bodies are in contact or closer than ``distance`` metres."""
+        return len(pb.getClosestPoints(body_a, body_b, distance, physicsClientId=self.client)) > 0
 
     # ======================================================================================= robot helpers
     @property
@@ -346,6 +363,37 @@ class ManipulationEnv(gym.Env):
             action[DTHETA] = np.clip(wrap_angle(target_yaw - self._yaw, yaw_period) / self.dtheta_scale, -1.0, 1.0)
         action[GRIPPER] = 2.0 * float(np.clip(opening, 0.0, 1.0)) - 1.0
         return action
+
+    def sweep_action(
+        self,
+        start_xy,
+        end_xy,
+        z_low: float,
+        yaw: float,
+        opening: float = 1.0,
+        z_travel: float = 0.1,
+        lane: float = 0.015,
+    ) -> np.ndarray:
+        """A reactive expert for a planar sweep (pushing or pulling along a line): from any state, go up to
+        ``z_travel``, over ``start_xy``, down to ``z_low``, then along the line to ``end_xy``. The gripper counts as
+        sweeping (and keeps going) while it is low and within ``lane`` metres of the line, from just behind
+        ``start_xy`` on. ``yaw`` and ``opening`` are held throughout."""
+        start, end = np.asarray(start_xy, dtype=np.float64), np.asarray(end_xy, dtype=np.float64)
+        length = float(np.linalg.norm(end - start))
+        direction = (end - start) / max(length, 1e-9)
+        gripper = self.gripper_position
+        rel = gripper[:2] - start
+        along = float(rel @ direction)
+        lateral = abs(float(rel[0] * direction[1] - rel[1] * direction[0]))
+        if lateral < lane and -0.01 <= along <= length and gripper[2] < z_low + 0.02:
+            target = [*end, z_low]
+        elif np.linalg.norm(rel) < 0.01:
+            target = [*start, z_low]
+        elif gripper[2] < z_travel - 0.02:
+            target = [*gripper[:2], z_travel]
+        else:
+            target = [*start, z_travel]
+        return self.move_action(target, yaw, opening)
 
     def reached(self, target_pos, tolerance: float = STEP_SIZE) -> bool:
         """Whether the rest of the move to ``target_pos`` is below ``tolerance`` (one step) in every axis."""
@@ -422,7 +470,7 @@ class ManipulationEnv(gym.Env):
 
     def render_front_view(self) -> np.ndarray:
         """A fixed third-person RGB image of the arm and the scene, uint8 ``(224, 224, 3)``."""
-        return front_view(self.client, 224, target=(*WORKSPACE_CENTRE, 0.1))
+        return front_view(self.client, 224)
 
     # ========================================================================================== symmetry
     def rotate_scene(self, quarter_turns: int) -> None:

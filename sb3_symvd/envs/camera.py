@@ -127,12 +127,13 @@ def paint_gripper(
     np.maximum(heights, np.where(mask, np.float32(tip_z), np.float32(0.0)), out=heights)
 
 
-def front_view(client: int, size: int = 224, target=(0.45, 0.0, 0.1)) -> np.ndarray:
-    """A fixed third-person RGB view of the arm and the scene, uint8 ``(size, size, 3)``."""
+def front_view(client: int, size: int = 224, target=(0.35, 0.0, 0.15)) -> np.ndarray:
+    """A fixed third-person RGB view from in front of the workspace (+x) looking back at the arm, uint8
+    ``(size, size, 3)``."""
     view = pb.computeViewMatrixFromYawPitchRoll(
-        cameraTargetPosition=list(target), distance=0.9, yaw=90.0, pitch=-35.0, roll=0.0, upAxisIndex=2
+        cameraTargetPosition=list(target), distance=1.1, yaw=90.0, pitch=-30.0, roll=0.0, upAxisIndex=2
     )
-    projection = pb.computeProjectionMatrixFOV(fov=55.0, aspect=1.0, nearVal=0.05, farVal=3.0)
+    projection = pb.computeProjectionMatrixFOV(fov=50.0, aspect=1.0, nearVal=0.05, farVal=3.0)
     _, _, rgba, _, _ = pb.getCameraImage(
         size,
         size,
