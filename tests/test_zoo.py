@@ -12,7 +12,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import gymnasium as gym
 import optuna
 import pytest
 import yaml
