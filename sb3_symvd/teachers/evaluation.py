@@ -15,6 +15,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from tqdm.auto import tqdm
 
@@ -46,7 +47,7 @@ def make_seeded_vec_env(
     make = (lambda: gym.make(env_id, **kwargs)) if isinstance(env_id, str) else (lambda: env_id(**kwargs))
 
     def factory(rank: int):
-        return lambda: ReseedEachEpisode(make(), first_seed=seed + rank, stride=n_envs)
+        return lambda: Monitor(ReseedEachEpisode(make(), first_seed=seed + rank, stride=n_envs))
 
     return DummyVecEnv([factory(rank) for rank in range(n_envs)])
 

@@ -1,0 +1,6 @@
+"""DrQ-fD: image SAC with random-shift (and optional SO(2)) augmentation and behaviour cloning on demonstrations."""
+
+from sb3_symvd.drqfd.drqfd import DrQfD
+from sb3_symvd.drqfd.policies import DrQCnnPolicy, DrQEncoder
+
+__all__ = ["DrQCnnPolicy", "DrQEncoder", "DrQfD"]

@@ -1,0 +1,95 @@
+"""Demonstration prefill for the learned lightweight teachers (DrQ-fD, TD3+BC): a mixin for off-policy algorithms.
+
+Before the first ``learn``, ``n_demo_episodes`` episodes acted by ``demo_teacher`` (the planner by default) are
+stored in the replay buffer, a ``sb3_symvd.common.buffers.TeacherReplayBuffer``, with ``is_demo = 1`` and the
+teacher's action as label; later (online) transitions carry no label. The demonstration steps do not count in
+``num_timesteps``. The algorithms' behaviour-cloning terms read the labels of the demonstration rows.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.type_aliases import MaybeCallback
+from tqdm.auto import tqdm
+
+from sb3_symvd.common.buffers import TeacherReplayBuffer
+from sb3_symvd.teachers.base import Teacher
+
+
+class DemonstrationPrefillMixin:
+    """Mixin (put it before the SB3 algorithm class): ``demo_teacher`` episodes stored before learning.
+
+    The algorithm's ``__init__`` sets ``self.demo_teacher`` (a ``Teacher`` or a ``make_teacher`` spec) and
+    ``self.n_demo_episodes`` before calling ``super().__init__``.
+    """
+
+    demo_teacher: Teacher | str | dict[str, Any] | None
+    n_demo_episodes: int
+    demos_collected: bool = False
+    demo_reward: float | None = None
+
+    def _resolved_demo_teacher(self) -> Teacher:
+        from sb3_symvd.teachers.registry import make_teacher
+
+        if not isinstance(self.demo_teacher, Teacher):
+            self.demo_teacher = make_teacher(self.demo_teacher if self.demo_teacher is not None else "planner")
+        return self.demo_teacher
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        if not isinstance(self.replay_buffer, TeacherReplayBuffer) and self.n_demo_episodes > 0:
+            raise TypeError(f"{type(self).__name__} needs replay_buffer_class=TeacherReplayBuffer (or a subclass)")
+        total_timesteps, callback = super()._setup_learn(  # type: ignore[misc]
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        if not self.demos_collected and self.n_demo_episodes > 0:
+            self.prefill_demonstrations(self.n_demo_episodes, progress_bar=progress_bar)
+        return total_timesteps, callback
+
+    def prefill_demonstrations(self, n_episodes: int, progress_bar: bool = False) -> float:
+        """Store ``n_episodes`` teacher-acted episodes as demonstrations; return (and keep) their mean return."""
+        teacher, env = self._resolved_demo_teacher(), self.env
+        buffer: TeacherReplayBuffer = self.replay_buffer  # type: ignore[assignment]
+        teacher.reset(np.arange(env.num_envs))
+        obs, returns, running = env.reset(), [], np.zeros(env.num_envs)
+        self._last_obs = obs
+        if self._vec_normalize_env is not None:
+            self._last_original_obs = self._vec_normalize_env.get_original_obs()
+        with tqdm(total=n_episodes, desc="demonstrations", unit="ep", disable=not progress_bar) as bar:
+            while len(returns) < n_episodes:
+                actions = teacher.act(env, self._last_obs)
+                buffer_actions = self.policy.scale_action(actions)
+                new_obs, rewards, dones, infos = env.step(actions)
+                raw = rewards if self._vec_normalize_env is None else self._vec_normalize_env.get_original_reward()
+                running += raw
+                buffer.stage_labels(buffer_actions, is_demo=True)
+                self._store_transition(buffer, buffer_actions, new_obs, rewards, dones, infos)
+                done_indices = np.flatnonzero(dones)
+                for i in done_indices:
+                    returns.append(float(running[i]))
+                    running[i] = 0.0
+                    bar.update(1)
+                if len(done_indices):
+                    teacher.reset(done_indices)
+        buffer.end_segments()
+        self._last_obs = env.reset()
+        self._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
+        if self._vec_normalize_env is not None:
+            self._last_original_obs = self._vec_normalize_env.get_original_obs()
+        self.demos_collected, self.demo_reward = True, float(np.mean(returns))
+        self.logger.record("rollout/demo_reward", self.demo_reward)
+        if self.verbose >= 1:
+            print(f"{len(returns)} demonstration episodes of {teacher!r}: mean reward {self.demo_reward:.3f}")
+        return self.demo_reward
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "demo_teacher"]  # type: ignore[misc]

@@ -1,0 +1,129 @@
+"""DrQ-fD and TD3+BC: augmentations, the demonstration prefill, BC terms, and smoke runs of the stop-at-threshold
+trainer whose saved model loads back as a teacher."""
+
+import json
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from toy_env import ToyReachGraspEnv
+
+from sb3_symvd.drqfd import DrQfD
+from sb3_symvd.drqfd.augment import random_rotation, random_shift
+from sb3_symvd.symmetry import C4, DX, DY, GroupElement
+from sb3_symvd.td3bc import TD3BC
+from sb3_symvd.teachers import PolicyTeacher, evaluate_teacher, make_seeded_vec_env, make_teacher
+from sb3_symvd.teachers.train import train_learned_teacher
+
+
+def small() -> dict:
+    """Small networks and batches (a fresh dict: SB3 writes into policy_kwargs)."""
+    return {"batch_size": 32, "policy_kwargs": {"net_arch": [32, 32]}}
+
+
+def test_random_shift_moves_each_sample_by_at_most_pad_pixels():
+    th.manual_seed(0)
+    images = th.zeros(64, 2, 16, 16)
+    images[:, :, 8, 8] = 1.0
+    shifted = random_shift(images, pad=4)
+    assert shifted.shape == images.shape
+    positions = th.nonzero(shifted[:, 0] == 1.0)
+    assert len(positions) == 64  # the dot stays inside: exactly one per sample
+    offsets = positions[:, 1:] - 8
+    assert offsets.abs().max() <= 4 and len({tuple(o) for o in offsets.tolist()}) > 10
+    assert th.equal(random_shift(images, pad=0), images)
+
+
+def test_random_rotation_turns_images_and_actions_together():
+    th.manual_seed(1)
+    images = th.rand(32, 2, 16, 16)
+    actions = th.rand(32, 5) * 0.5
+    (rotated, _), (turned,) = random_rotation((images, images.clone()), (actions,), n_angles=4)
+    for b in range(32):
+        k = next(k for k in range(4) if th.allclose(rotated[b], C4.transform_image(images[b], GroupElement(k))))
+        np.testing.assert_allclose(turned[b], C4.transform_action(actions[b : b + 1], GroupElement(k))[0], atol=1e-6)
+    assert not th.equal(rotated, images)
+    np.testing.assert_allclose(turned[:, [0, 3, 4]], actions[:, [0, 3, 4]])  # invariant parts untouched
+    assert th.allclose(turned[:, [DX, DY]].norm(dim=1), actions[:, [DX, DY]].norm(dim=1), atol=1e-6)
+
+
+@pytest.mark.parametrize("algo", [DrQfD, TD3BC])
+def test_demonstrations_prefill_the_buffer_and_carry_labels(algo):
+    env = make_vec_env(ToyReachGraspEnv, n_envs=2, seed=0)
+    model = algo("DrQCnnPolicy", env, n_demo_episodes=6, seed=0, **small())
+    model.learn(24)
+    buffer = model.replay_buffer
+    n_demo = int(buffer.is_demo.sum())
+    assert model.demos_collected and model.demo_reward == 1.0 and n_demo >= 6 * 5
+    demo_rows = buffer.is_demo[: buffer.pos] == 1
+    np.testing.assert_allclose(buffer.teacher_actions[: buffer.pos][demo_rows], buffer.actions[: buffer.pos][demo_rows])
+    assert np.isnan(buffer.teacher_actions[: buffer.pos][~demo_rows]).all()  # online rows are unlabelled
+    assert model.num_timesteps == 24 and model.logger.name_to_value["train/bc_loss"] > 0
+
+
+def test_bc_term_alone_clones_the_demonstrator():
+    """With the RL terms switched off by a huge BC weight, DrQ-fD's actor must move towards the planner."""
+    env = make_vec_env(ToyReachGraspEnv, n_envs=1, seed=0)
+    model = DrQfD(
+        "DrQCnnPolicy",
+        env,
+        n_demo_episodes=30,
+        bc_coef=50.0,
+        image_pad=0,
+        seed=0,
+        learning_rate=1e-3,
+        train_freq=1,
+        gradient_steps=4,
+        **small(),
+    )
+    eval_env = make_seeded_vec_env(ToyReachGraspEnv, n_envs=1, seed=3)
+    before = evaluate_teacher(PolicyTeacher(model), eval_env, 20).mean_reward
+    obs = eval_env.reset()
+    planner = make_teacher("planner")
+    error_before = np.abs(model.predict(obs, deterministic=True)[0] - planner.act(eval_env, obs)).mean()
+    model.learn(50)
+    error_after = np.abs(model.predict(obs, deterministic=True)[0] - planner.act(eval_env, obs)).mean()
+    assert error_after < 0.5 * error_before, (error_before, error_after, before)
+
+
+@pytest.mark.parametrize("algo", ["drqfd", "td3bc"])
+def test_training_stops_at_the_threshold_and_saves_a_loadable_teacher(tmp_path, algo):
+    model, result = train_learned_teacher(
+        algo,
+        ToyReachGraspEnv,
+        threshold=0.0,  # any evaluation reaches it: training stops at the first evaluation
+        total_timesteps=2_000,
+        eval_freq=40,
+        n_eval_episodes=3,
+        n_final_episodes=10,
+        algo_kwargs={"n_demo_episodes": 5, **small()},
+        save_path=tmp_path / algo,
+    )
+    assert result.reached_threshold and result.timesteps == 40
+    assert model.teacher_reward == result.teacher_reward and result.n_final_episodes == 10
+    record = json.loads((tmp_path / f"{algo}.teacher.json").read_text())
+    assert record["algo"] == algo and record["teacher_reward"] == result.teacher_reward
+    teacher = make_teacher({"kind": "policy", "path": str(tmp_path / f"{algo}.zip")})
+    assert teacher.metadata["teacher_reward"] == result.teacher_reward
+    env = make_seeded_vec_env(ToyReachGraspEnv, n_envs=1, seed=20_000)
+    assert evaluate_teacher(teacher, env, 10).mean_reward == pytest.approx(result.teacher_reward)
+
+
+def test_training_continues_while_below_the_threshold():
+    _, result = train_learned_teacher(
+        "td3bc",
+        ToyReachGraspEnv,
+        threshold=1.01,
+        total_timesteps=80,
+        eval_freq=40,
+        n_eval_episodes=2,
+        n_final_episodes=5,
+        algo_kwargs={"n_demo_episodes": 3, **small()},
+    )
+    assert not result.reached_threshold and result.timesteps == 80
+
+
+def test_unknown_learned_teacher():
+    with pytest.raises(ValueError, match=r"valid: \('drqfd', 'td3bc'\)"):
+        train_learned_teacher("bc", ToyReachGraspEnv)
