@@ -1,0 +1,302 @@
+"""Time one full SAC update (entropy, critic, actor, target; ``model.train(gradient_steps=1, batch_size=64)``) for
+EquiCnnPolicy, SB3's own CnnPolicy, the CPU presets and an e2cnn build of the same fields, interleaved in one process.
+
+Prints a markdown table: median ms/update, parameter counts (actor + critic, target excluded), FLOPs per update
+(``torch.utils.flop_counter``), achieved GFLOP/s against a matmul peak measured in the same run, and the median
+latency of a single-observation eval-mode ``predict``.
+
+    python benchmarks/bench_sac_update.py                 # the full table (a few minutes on 2 cores)
+    python benchmarks/bench_sac_update.py --reps 3 --only equi-cpu-64 sb3-cnn-64
+
+Variants ending in ``+frozen`` emulate a ``train()`` that sets ``requires_grad=False`` on the critic's own parameters
+during the actor loss (what SB3's SAC does not do), so the actor step skips the critic weight gradients and the
+backward pass through the critic encoder. e2cnn (``pip install -e .[bench]``) needs a bool instead of a uint8 mask in
+``basisexpansion_singleblock.py`` on recent torch; the patch is applied here at run time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import inspect
+import statistics
+import textwrap
+import time
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.logger import Logger
+from torch.utils.flop_counter import FlopCounterMode
+
+from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, EquiCnnExtractor, EquiCnnPolicy, encoder_spec
+
+BATCH = 64
+BUFFER = 2 * BATCH
+
+
+class RandomImageEnv(gym.Env):
+    """Spaces only (the replay buffer is filled directly): ``(2, side, side)`` float32 images, 5-d actions."""
+
+    def __init__(self, side: int):
+        self.observation_space = spaces.Box(0.0, 1.0, (2, side, side), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+# ------------------------------------------------------------------------------------------------------- allocator
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _M_MMAP_MAX = -1, -3, -4
+
+
+def set_allocator(tuned: bool) -> None:
+    """glibc ``mallopt``: ``tuned`` keeps freed memory (no mmap, no trim) so updates do not page-fault;
+    otherwise the glibc defaults (128 KiB thresholds, mmap allowed)."""
+    libc = ctypes.CDLL("libc.so.6")
+    if tuned:
+        libc.mallopt(_M_MMAP_MAX, 0)
+        libc.mallopt(_M_TRIM_THRESHOLD, 2**30)
+    else:
+        libc.mallopt(_M_MMAP_MAX, 65536)
+        libc.mallopt(_M_TRIM_THRESHOLD, 128 * 1024)
+        libc.mallopt(_M_MMAP_THRESHOLD, 128 * 1024)
+
+
+# ----------------------------------------------------------------------------------------------------------- e2cnn
+def import_patched_e2cnn():
+    """Import e2cnn and replace its uint8 masks by bool masks (torch >= 2 refuses uint8 indexing)."""
+    from e2cnn.nn.modules.r2_conv import basisexpansion_singleblock as module
+
+    cls = module.SingleBlockBasisExpansion
+    if not getattr(cls, "_sb3_symvd_patched", False):
+        source = textwrap.dedent(inspect.getsource(cls.__init__))
+        source = source.replace("mask = mask.astype(np.uint8)", "mask = mask.astype(bool)")
+        source = source.replace("full_mask[mask] = norms.to(torch.uint8)", "full_mask[mask] = norms")
+        namespace: dict[str, Any] = {}
+        exec(compile(source, module.__file__, "exec"), module.__dict__, namespace)  # noqa: S102
+        cls.__init__ = namespace["__init__"]
+        cls._sb3_symvd_patched = True
+    import e2cnn
+
+    return e2cnn
+
+
+class E2cnnExtractor(EquiCnnExtractor):
+    """The same regular fields as :class:`EquiCnnExtractor`, built from e2cnn ``R2Conv`` / ``PointwiseMaxPool``."""
+
+    def __init__(self, observation_space: spaces.Box, n_hidden: int = 64, encoder: str = "reference", **_: Any):
+        super().__init__(observation_space, n_hidden, encoder)
+        e2cnn = import_patched_e2cnn()
+        enn, gspace = e2cnn.nn, e2cnn.gspaces.Rot2dOnR2(4)
+        in_type = enn.FieldType(gspace, observation_space.shape[0] * [gspace.trivial_repr])
+        self.in_type = in_type
+        layers = []
+        for fields, kernel, stride, padding, pool in encoder_spec(encoder, observation_space.shape[1], n_hidden):
+            out_type = enn.FieldType(gspace, fields * [gspace.regular_repr])
+            layers += [enn.R2Conv(in_type, out_type, kernel, padding=padding, stride=stride), enn.ReLU(out_type, True)]
+            if pool:
+                layers.append(enn.PointwiseMaxPool(out_type, 2))
+            in_type = out_type
+        self.cnn = enn.SequentialModule(*layers)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.cnn(self.e2cnn_tensor(observations)).tensor.flatten(1)
+
+    def e2cnn_tensor(self, observations: th.Tensor):
+        from e2cnn.nn import GeometricTensor
+
+        return GeometricTensor(observations, self.in_type)
+
+
+# -------------------------------------------------------------------------------------------------------- variants
+def freeze_critic_in_actor_step(model: SAC) -> None:
+    """Emulate a train() that freezes the critic's own parameters for the actor loss: they are switched off after
+    the critic optimizer step and back on after the actor step."""
+    actor_params = {id(p) for p in model.actor.parameters()}
+    own = [p for p in model.critic.parameters() if id(p) not in actor_params]
+    critic_step, actor_step = model.critic.optimizer.step, model.actor.optimizer.step
+
+    def critic_step_then_freeze(*args, **kwargs):
+        out = critic_step(*args, **kwargs)
+        for p in own:
+            p.requires_grad_(False)
+        return out
+
+    def actor_step_then_thaw(*args, **kwargs):
+        out = actor_step(*args, **kwargs)
+        for p in own:
+            p.requires_grad_(True)
+        return out
+
+    model.critic.optimizer.step = critic_step_then_freeze
+    model.actor.optimizer.step = actor_step_then_thaw
+
+
+def make_model(algo: type[SAC], policy: Any, side: int, frozen: bool = False, **kwargs: Any) -> SAC:
+    model = algo(policy, RandomImageEnv(side), buffer_size=BUFFER, learning_starts=0, device="cpu", seed=0, **kwargs)
+    model.set_logger(Logger(None, []))
+    rng = np.random.default_rng(0)
+    for _ in range(BUFFER):
+        obs = rng.random((1, 2, side, side), dtype=np.float32)
+        action = rng.uniform(-1, 1, (1, 5)).astype(np.float32)
+        model.replay_buffer.add(obs, obs, action, rng.random(1), np.zeros(1), [{}])
+    if frozen:
+        freeze_critic_in_actor_step(model)
+    return model
+
+
+def variant_factories() -> dict[str, Callable[[], SAC]]:
+    paper = dict(n_hidden=64, encoder="reference")
+    sb3_cnn = dict(normalize_images=False)
+    factories: dict[str, Callable[[], SAC]] = {
+        "sb3-cnn-128": lambda: make_model(SAC, "CnnPolicy", 128, policy_kwargs=sb3_cnn),
+        "equi-n64-128": lambda: make_model(SAC, EquiCnnPolicy, 128, policy_kwargs=paper),
+        "equi-n64-128-cl": lambda: make_model(SAC, EquiCnnPolicy, 128, policy_kwargs=dict(paper, channels_last=True)),
+        "equi-n64-128-cl+frozen": lambda: make_model(
+            SAC, EquiCnnPolicy, 128, frozen=True, policy_kwargs=dict(paper, channels_last=True)
+        ),
+        "equi-n64-128-cl-shared": lambda: make_model(
+            SAC, EquiCnnPolicy, 128, policy_kwargs=dict(paper, channels_last=True, share_features_extractor=True)
+        ),
+        "e2cnn-n64-128": lambda: make_model(
+            SAC, EquiCnnPolicy, 128, policy_kwargs=dict(paper, features_extractor_class=E2cnnExtractor)
+        ),
+        "sb3-cnn-64": lambda: make_model(SAC, "CnnPolicy", 64, policy_kwargs=sb3_cnn),
+        "equi-cpu-64": lambda: make_model(SAC, EquiCnnPolicy, 64, policy_kwargs=CPU_PRESET_POLICY_KWARGS["cpu"]),
+        "equi-cpu-64-cl": lambda: make_model(
+            SAC, EquiCnnPolicy, 64, policy_kwargs=dict(CPU_PRESET_POLICY_KWARGS["cpu"], channels_last=True)
+        ),
+        "equi-fast-64": lambda: make_model(SAC, EquiCnnPolicy, 64, policy_kwargs=CPU_PRESET_POLICY_KWARGS["fast"]),
+        "equi-fast-128": lambda: make_model(SAC, EquiCnnPolicy, 128, policy_kwargs=CPU_PRESET_POLICY_KWARGS["fast"]),
+    }
+    try:
+        from sb3_symvd import SymVDSAC
+
+        factories["symvdsac-cpu-64"] = lambda: make_model(
+            SymVDSAC, "EquiCnnPolicy", 64, policy_kwargs=CPU_PRESET_POLICY_KWARGS["cpu"], distill="none"
+        )
+    except ImportError:
+        pass
+    return factories
+
+
+# --------------------------------------------------------------------------------------------------- measurements
+def matmul_gflops(size: int = 2048, reps: int = 5) -> float:
+    a, b = th.randn(size, size), th.randn(size, size)
+    a @ b
+    times = []
+    for _ in range(reps):
+        start = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - start)
+    return 2 * size**3 / min(times) / 1e9
+
+
+def update_seconds(model: SAC) -> float:
+    start = time.perf_counter()
+    model.train(gradient_steps=1, batch_size=BATCH)
+    return time.perf_counter() - start
+
+
+def update_flops(model: SAC) -> float:
+    """FLOPs of one update, or NaN where the counter cannot trace the model (its module hooks fail on e2cnn)."""
+    try:
+        with FlopCounterMode(display=False) as counter:
+            model.train(gradient_steps=1, batch_size=BATCH)
+    except AssertionError:
+        return float("nan")
+    return counter.get_total_flops()
+
+
+def predict_ms(model: SAC, reps: int = 30) -> float:
+    obs = model.observation_space.sample()
+    model.policy.set_training_mode(False)
+    model.predict(obs, deterministic=True)
+    times = []
+    for _ in range(reps):
+        start = time.perf_counter()
+        model.predict(obs, deterministic=True)
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
+def n_params(model: SAC) -> int:
+    unique = {id(p): p for module in (model.actor, model.critic) for p in module.parameters()}
+    return sum(p.numel() for p in unique.values())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--reps", type=int, default=5, help="timed updates per variant (interleaved rounds)")
+    parser.add_argument("--only", nargs="*", help="variant names to run (default: all)")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument(
+        "--malloc-compare",
+        nargs="*",
+        default=["equi-n64-128-cl", "equi-cpu-64-cl"],
+        help="also time these with the glibc allocator defaults (the rest runs with the tuned allocator)",
+    )
+    args = parser.parse_args()
+    if args.threads:
+        th.set_num_threads(args.threads)
+    set_allocator(tuned=True)
+    factories = variant_factories()
+    names = args.only or list(factories)
+    models: dict[str, SAC] = {}
+    for name in names:
+        try:
+            models[name] = factories[name]()
+        except Exception as error:  # e2cnn missing, SymVDSAC's train() needing a teacher, ...
+            print(f"skipped {name}: {type(error).__name__}: {error}")
+    runs = [(name, True) for name in models] + [(n, False) for n in args.malloc_compare if n in models]
+    for name, model in models.items():  # warm-up (first-call allocations, e2cnn basis caches)
+        try:
+            update_seconds(model)
+        except Exception as error:
+            print(f"skipped {name}: train() failed: {type(error).__name__}: {error}")
+            runs = [run for run in runs if run[0] != name]
+    peaks = [matmul_gflops()]
+    times: dict[tuple[str, bool], list[float]] = {run: [] for run in runs}
+    for _ in range(args.reps):
+        for name, tuned in runs:
+            set_allocator(tuned)
+            times[(name, tuned)].append(update_seconds(models[name]))
+        set_allocator(True)
+        peaks.append(matmul_gflops())
+    peak = statistics.median(peaks)
+    print(
+        f"\ntorch {th.__version__}, {th.get_num_threads()} threads, batch {BATCH}, {args.reps} interleaved rounds; "
+        f"matmul peak (2048^2 fp32, median of rounds) {peak:.0f} GFLOP/s\n"
+    )
+    print(
+        "| variant | allocator | ms/update (median) | min | params | GFLOP/update | GFLOP/s | % of matmul peak "
+        "| predict ms (1 obs, eval) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    flops = {name: update_flops(model) / 1e9 for name, model in models.items()}
+    for name in flops:  # e2cnn runs the same convolutions as the plain-torch build of the same fields
+        twin = name.replace("e2cnn-", "equi-")
+        if np.isnan(flops[name]) and twin in flops:
+            flops[name] = flops[twin]
+    for name, tuned in runs:
+        model = models[name]
+        med, best = statistics.median(times[(name, tuned)]), min(times[(name, tuned)])
+        latency = predict_ms(model) if tuned else float("nan")
+        print(
+            f"| {name} | {'tuned' if tuned else 'glibc default'} | {1e3 * med:.0f} | {1e3 * best:.0f} | "
+            f"{n_params(model):,} | {flops[name]:.1f} | {flops[name] / med:.0f} | "
+            f"{100 * flops[name] / med / peak:.0f}% | {latency:.2f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
