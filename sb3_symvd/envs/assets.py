@@ -26,6 +26,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 
+import numpy as np
 import pybullet as p
 
 #: Index of the tray's prismatic joint in the drawer body (the only joint).
@@ -36,8 +37,10 @@ DRAWER_TRAVEL = 0.2
 CABINET_SIZE = (0.21, 0.23, 0.11)
 #: Height of the grip bar's axis above the floor (m).
 HANDLE_HEIGHT = 0.05
-#: Distance of the grip bar's axis in front of the closed tray's front face (m), along local +x.
-HANDLE_STANDOFF = 0.05
+#: Distance of the grip bar's axis in front of the closed tray's front face (m), along local +x: long enough for
+#: the Panda hand (7 cm deep, 3.5 cm above the finger pads) to clear the cabinet top while its closed fingers hook
+#: the bar.
+HANDLE_STANDOFF = 0.07
 #: Local x of the grip bar's axis with the tray closed (front face at +x = CABINET_SIZE[0] / 2).
 HANDLE_X = CABINET_SIZE[0] / 2 + HANDLE_STANDOFF
 
@@ -91,7 +94,7 @@ def drawer_urdf() -> str:
             _box_xml("tray_right", (td, t, th_), (cx, -tw / 2 + t / 2, th_ / 2), _TRAY_COLOUR),
             _box_xml("post_left", (post_len, 0.012, 0.012), (d / 2 + post_len / 2, 0.045, bar_z), _HANDLE_COLOUR),
             _box_xml("post_right", (post_len, 0.012, 0.012), (d / 2 + post_len / 2, -0.045, bar_z), _HANDLE_COLOUR),
-            _box_xml("bar", (0.015, 0.11, 0.015), (HANDLE_X, 0, bar_z), _HANDLE_COLOUR),
+            _box_xml("bar", (0.015, 0.11, 0.02), (HANDLE_X, 0, bar_z), _HANDLE_COLOUR),
         ]
     )
     return f"""<?xml version="1.0"?>
@@ -141,6 +144,15 @@ def load_drawer(client: int) -> int:
 def drawer_opening(client: int, body: int) -> float:
     """How far the tray is pulled out (m), 0 when closed."""
     return float(p.getJointState(body, DRAWER_JOINT, physicsClientId=client)[0])
+
+
+def handle_pose(client: int, body: int) -> tuple[np.ndarray, np.ndarray]:
+    """World position ``(3,)`` of the grip bar's centre (on its axis) and the unit pull direction ``(3,)``."""
+    position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=client)
+    rotation = np.asarray(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+    axis = rotation[:, 0]
+    local = np.array([HANDLE_X + drawer_opening(client, body), 0.0, HANDLE_HEIGHT])
+    return np.asarray(position) + rotation @ local, axis
 
 
 def close_drawer(client: int, body: int) -> None:
@@ -283,9 +295,9 @@ PICKING_OBJECTS: tuple[PickingObject, ...] = (
         ),
         0.08,
         (0.012, 0, 0.02),
-        (0.0, 0.0),
+        (0.045, 0.0),
         0.025,
-        0,
+        math.pi / 2,
     ),
     PickingObject(
         "dumbbell",
