@@ -244,6 +244,7 @@ class PickingObject:
     :param grasp_xy: local xy of the point to grasp.
     :param grasp_z: height of the grasp point above the floor (m).
     :param grasp_yaw: local yaw of the direction along which the fingers close (across the narrow side), rad.
+    :param grip_width: the object's width between the fingers at the grasp (m).
     """
 
     name: str
@@ -253,6 +254,7 @@ class PickingObject:
     grasp_xy: tuple[float, float]
     grasp_z: float
     grasp_yaw: float
+    grip_width: float
 
     @property
     def rest_height(self) -> float:
@@ -267,25 +269,60 @@ class PickingObject:
 
 _LYING = (math.pi / 2, 0.0, 0.0)  # long axis along local y
 
-#: The object set of object picking (one is drawn per episode).
+#: The object set of object picking (one is drawn per episode): footprints of 2.4-9 cm, 3.6-7 cm tall, 50-80 g.
 PICKING_OBJECTS: tuple[PickingObject, ...] = (
-    PickingObject("box", (_Part("box", (0.036, 0.07, 0.05), (0, 0, 0.025)),), 0.08, (0, 0, 0.025), (0, 0), 0.03, 0),
-    PickingObject("cylinder", (_Part("cylinder", (0.02, 0.07), (0, 0, 0.035)),), 0.08, (0, 0, 0.035), (0, 0), 0.04, 0),
     PickingObject(
-        "capsule", (_Part("capsule", (0.018, 0.05), (0, 0, 0.018), _LYING),), 0.06, (0, 0, 0.018), (0, 0), 0.018, 0
+        "box",
+        (_Part("box", (0.036, 0.07, 0.05), (0, 0, 0.025)),),
+        mass=0.08,
+        com=(0, 0, 0.025),
+        grasp_xy=(0, 0),
+        grasp_z=0.03,
+        grasp_yaw=0,
+        grip_width=0.036,
     ),
-    PickingObject("sphere", (_Part("sphere", (0.024,), (0, 0, 0.024)),), 0.05, (0, 0, 0.024), (0, 0), 0.024, 0),
+    PickingObject(
+        "cylinder",
+        (_Part("cylinder", (0.02, 0.07), (0, 0, 0.035)),),
+        mass=0.08,
+        com=(0, 0, 0.035),
+        grasp_xy=(0, 0),
+        grasp_z=0.04,
+        grasp_yaw=0,
+        grip_width=0.04,
+    ),
+    PickingObject(
+        "capsule",
+        (_Part("capsule", (0.018, 0.05), (0, 0, 0.018), _LYING),),
+        mass=0.06,
+        com=(0, 0, 0.018),
+        grasp_xy=(0, 0),
+        grasp_z=0.018,
+        grasp_yaw=0,
+        grip_width=0.036,
+    ),
+    PickingObject(
+        "sphere",
+        (_Part("sphere", (0.024,), (0, 0, 0.024)),),
+        mass=0.05,
+        com=(0, 0, 0.024),
+        grasp_xy=(0, 0),
+        grasp_z=0.024,
+        grasp_yaw=0,
+        grip_width=0.048,
+    ),
     PickingObject(
         "L",
         (
             _Part("box", (0.03, 0.08, 0.04), (0, 0, 0.02)),
             _Part("box", (0.04, 0.03, 0.04), (0.035, 0.025, 0.02)),
         ),
-        0.08,
-        (0.01, 0.005, 0.02),
-        (0.0, -0.005),
-        0.025,
-        0,
+        mass=0.08,
+        com=(0.01, 0.005, 0.02),
+        grasp_xy=(0.0, -0.005),
+        grasp_z=0.025,
+        grasp_yaw=0,
+        grip_width=0.03,
     ),
     PickingObject(
         "T",
@@ -293,11 +330,12 @@ PICKING_OBJECTS: tuple[PickingObject, ...] = (
             _Part("box", (0.03, 0.09, 0.04), (0, 0, 0.02)),
             _Part("box", (0.05, 0.024, 0.04), (0.04, 0, 0.02)),
         ),
-        0.08,
-        (0.012, 0, 0.02),
-        (0.045, 0.0),
-        0.025,
-        math.pi / 2,
+        mass=0.08,
+        com=(0.012, 0, 0.02),
+        grasp_xy=(0.045, 0.0),
+        grasp_z=0.025,
+        grasp_yaw=math.pi / 2,
+        grip_width=0.024,
     ),
     PickingObject(
         "dumbbell",
@@ -306,11 +344,12 @@ PICKING_OBJECTS: tuple[PickingObject, ...] = (
             _Part("sphere", (0.022,), (0, 0.045, 0.022)),
             _Part("sphere", (0.022,), (0, -0.045, 0.022)),
         ),
-        0.07,
-        (0, 0, 0.022),
-        (0.0, 0.0),
-        0.022,
-        0,
+        mass=0.07,
+        com=(0, 0, 0.022),
+        grasp_xy=(0.0, 0.0),
+        grasp_z=0.022,
+        grasp_yaw=0,
+        grip_width=0.024,
     ),
 )
 
