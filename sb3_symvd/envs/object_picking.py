@@ -30,7 +30,6 @@ class ObjectPickingEnv(ManipulationEnv):
         self.items = [
             self.add_body(lambda client, i=i: load_picking_object(client, i)) for i in range(len(PICKING_OBJECTS))
         ]
-        ]
         self.item_index = 0
 
     def _reset_scene(self, rng: np.random.Generator) -> None:
