@@ -2,6 +2,7 @@
 
 import json
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import SAC
@@ -142,3 +143,20 @@ def test_policy_teacher_from_a_saved_model_and_a_callable(tmp_path):
         PolicyTeacher(tmp_path / "missing.zip")
     with pytest.raises(ValueError, match="unknown algo"):
         PolicyTeacher(path, algo="dqn2")
+
+
+# ---------------------------------------------------------------------------------------------------------- CLI
+def test_cli_evaluate_export_and_bad_spec(tmp_path, capsys):
+    from sb3_symvd.teachers.__main__ import main
+    from sb3_symvd.teachers.export import read_lerobot
+
+    env_args = ["--env", "symvd/BlockReaching-v0", "--env-kwargs", '{"obs_size": 32}']
+    main(["evaluate", *env_args, "--teacher", "planner", "--episodes", "3", "--output", str(tmp_path / "e.json")])
+    record = json.loads((tmp_path / "e.json").read_text())
+    assert record["n_episodes"] == 3 and record["mean_reward"] == 1.0
+    main(["export", *env_args, "--episodes", "2", "--output", str(tmp_path / "ds")])
+    data = read_lerobot(tmp_path / "ds")
+    assert data["info"]["total_episodes"] == 2 and data["frames"]["observation.images.front"][0].shape == (224, 224, 3)
+    assert list(data["tasks"]) == [gym.make("symvd/BlockReaching-v0").unwrapped.instruction]
+    with pytest.raises(ValueError, match="valid kinds"):
+        main(["evaluate", *env_args, "--teacher", '{"kind": "oracle"}'])

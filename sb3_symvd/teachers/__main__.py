@@ -1,0 +1,231 @@
+"""Command line: ``python -m sb3_symvd.teachers {calibrate,train,evaluate,export,serve} ...`` (``--help`` on each)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import sb3_symvd  # noqa: F401  (registers the environments)
+from sb3_symvd.teachers.evaluation import evaluate_teacher, make_seeded_vec_env
+from sb3_symvd.teachers.imperfect import BIAS_MODES, CALIBRATABLE, ImperfectTeacher, calibrate
+from sb3_symvd.teachers.registry import make_teacher, parse_teacher_spec
+
+
+def _json(text: str | None) -> dict[str, Any]:
+    return json.loads(text) if text else {}
+
+
+def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--env", required=True, help="environment id, e.g. symvd/BlockReaching-v0")
+    parser.add_argument("--env-kwargs", type=_json, default={}, help="JSON, e.g. '{\"obs_size\": 64}'")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n-envs", type=int, default=1)
+
+
+def _write(path: str | None, record: dict[str, Any]) -> None:
+    text = json.dumps(record, indent=2)
+    print(text)
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text + "\n")
+
+
+def cmd_calibrate(args: argparse.Namespace) -> None:
+    kwargs: dict[str, Any] = {"seed": args.teacher_seed, "bias_mode": args.bias_mode}
+    if args.bias is not None:
+        kwargs["bias"] = tuple(args.bias)
+    start = time.perf_counter()
+    result = calibrate(
+        lambda: make_seeded_vec_env(args.env, args.n_envs, args.seed, args.env_kwargs),
+        target=args.target,
+        parameter=args.parameter,
+        low=args.low,
+        high=args.high,
+        n_episodes=args.episodes,
+        tolerance=args.tolerance,
+        max_iterations=args.max_iterations,
+        progress_bar=True,
+        **kwargs,
+    )
+    record: dict[str, Any] = {
+        "env": args.env,
+        "env_kwargs": args.env_kwargs,
+        "spec": result.spec(),
+        "parameter": result.parameter,
+        "value": result.value,
+        "target": result.target,
+        "mean_reward": result.mean_reward,
+        "std_error": result.evaluation.std_error,
+        "n_episodes": args.episodes,
+        "episode_seeds": [args.seed, args.seed + args.episodes - 1],
+        "within_tolerance": result.within_tolerance,
+        "history": [{"value": v, "mean_reward": r} for v, r in result.history],
+        "calibration_wall_time_s": time.perf_counter() - start,
+    }
+    if args.verify_episodes > 0:
+        verify_seed = args.seed + 100_000
+        env = make_seeded_vec_env(args.env, args.n_envs, verify_seed, args.env_kwargs)
+        check = evaluate_teacher(
+            ImperfectTeacher(**result.teacher_kwargs), env, args.verify_episodes, progress_bar=True
+        )
+        record["verification"] = {**check.summary(), "episode_seeds_from": verify_seed}
+    _write(args.output, record)
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    from sb3_symvd.teachers.train import train_learned_teacher
+
+    algo_kwargs = {"n_demo_episodes": args.demo_episodes, **args.algo_kwargs}
+    _, result = train_learned_teacher(
+        args.algo,
+        args.env,
+        threshold=args.threshold,
+        total_timesteps=args.timesteps,
+        eval_freq=args.eval_freq,
+        n_eval_episodes=args.eval_episodes,
+        n_final_episodes=args.final_episodes,
+        n_envs=args.n_envs,
+        seed=args.seed,
+        env_kwargs=args.env_kwargs,
+        algo_kwargs=algo_kwargs,
+        save_path=args.save,
+        progress_bar=True,
+        verbose=args.verbose,
+    )
+    from dataclasses import asdict
+
+    _write(None, asdict(result))
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    teacher = make_teacher(args.teacher)
+    env = make_seeded_vec_env(args.env, args.n_envs, args.seed, args.env_kwargs)
+    result = evaluate_teacher(teacher, env, args.episodes, progress_bar=True)
+    _write(args.output, {"env": args.env, "teacher": repr(teacher), "spec": args.teacher, **result.summary()})
+
+
+def cmd_export(args: argparse.Namespace) -> None:
+    from sb3_symvd.teachers.export import export_lerobot
+
+    teacher = make_teacher(args.teacher)
+    env = make_seeded_vec_env(args.env, 1, args.seed, args.env_kwargs)
+    info = export_lerobot(
+        teacher,
+        env,
+        args.output,
+        n_episodes=args.episodes,
+        fps=args.fps,
+        only_successes=args.only_successes,
+        progress_bar=True,
+    )
+    _write(
+        None, {"output": args.output, "total_episodes": info["total_episodes"], "total_frames": info["total_frames"]}
+    )
+
+
+def cmd_serve(args: argparse.Namespace) -> None:
+    from sb3_symvd.teachers.vla import ActServer, env_planner_handler, observation_policy_handler, vla_handler
+
+    if args.openvla:
+        from sb3_symvd.teachers.vla import OpenVLAInProcess
+
+        handler = vla_handler(OpenVLAInProcess(args.openvla, device=args.device))
+        what = f"OpenVLA {args.openvla}"
+    elif args.policy:
+        from sb3_symvd.teachers.policy import PolicyTeacher
+
+        model = PolicyTeacher(args.policy).model
+        handler = observation_policy_handler(lambda obs: model.predict(obs, deterministic=True)[0])
+        what = f"policy {args.policy} (clients must send the observation)"
+    else:
+        import gymnasium as gym
+
+        env = gym.make(args.planner_env, **args.env_kwargs)
+        env.reset(seed=0)
+        handler = env_planner_handler(env, chunk_size=args.chunk_size)
+        what = f"planner stand-in on its own {args.planner_env} (a protocol demo: its state is not the client's)"
+    server = ActServer(handler, host=args.host, port=args.port)
+    print(f"serving {what} at {server.url}/act  (Ctrl-C stops)", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m sb3_symvd.teachers", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("calibrate", help="find the imperfect-planner parameter giving a target mean reward")
+    _add_env_arguments(p)
+    p.add_argument("--target", type=float, default=0.4)
+    p.add_argument("--parameter", choices=CALIBRATABLE, default="epsilon")
+    p.add_argument("--low", type=float, default=0.0)
+    p.add_argument("--high", type=float, default=None)
+    p.add_argument("--tolerance", type=float, default=0.05)
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--max-iterations", type=int, default=12)
+    p.add_argument("--bias", type=float, nargs=2, default=None, metavar=("BX", "BY"))
+    p.add_argument("--bias-mode", choices=BIAS_MODES, default="world")
+    p.add_argument("--teacher-seed", type=int, default=0)
+    p.add_argument("--verify-episodes", type=int, default=100, help="fresh episodes to re-measure the result on")
+    p.add_argument("--output", help="write the result (with the make_teacher spec) to this JSON file")
+    p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("train", help="train a DrQ-fD or TD3+BC teacher until its reward reaches the threshold")
+    _add_env_arguments(p)
+    p.add_argument("--algo", choices=("drqfd", "td3bc"), required=True)
+    p.add_argument("--threshold", type=float, default=0.4)
+    p.add_argument("--timesteps", type=int, default=50_000)
+    p.add_argument("--eval-freq", type=int, default=1_000)
+    p.add_argument("--eval-episodes", type=int, default=20)
+    p.add_argument("--final-episodes", type=int, default=100)
+    p.add_argument("--demo-episodes", type=int, default=500)
+    p.add_argument("--algo-kwargs", type=_json, default={}, help="JSON keyword arguments of the algorithm")
+    p.add_argument("--save", required=True, help="model path (.zip); the measurement goes to <model>.teacher.json")
+    p.add_argument("--verbose", type=int, default=1)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="mean reward of any teacher (make_teacher spec) over N episodes")
+    _add_env_arguments(p)
+    p.add_argument("--teacher", required=True, help='spec: "planner" or JSON, e.g. \'{"kind": "policy", ...}\'')
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--output")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("export", help="write teacher episodes as a LeRobot v3 dataset (front view, instruction)")
+    _add_env_arguments(p)
+    p.add_argument("--teacher", default="planner")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--fps", type=int, default=10)
+    p.add_argument("--only-successes", action="store_true")
+    p.add_argument("--output", required=True)
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("serve", help="serve a policy or a VLA over the OpenVLA /act protocol")
+    group = p.add_mutually_exclusive_group(required=True)
+    group.add_argument("--openvla", help="OpenVLA checkpoint directory (in-process, needs transformers + GPU)")
+    group.add_argument("--policy", help="saved SB3 model; clients send their observation")
+    group.add_argument("--planner-env", help="environment id of a planner stand-in (protocol demo)")
+    p.add_argument("--env-kwargs", type=_json, default={})
+    p.add_argument("--chunk-size", type=int, default=1)
+    p.add_argument("--device", default="cuda:0")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.set_defaults(func=cmd_serve)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    if getattr(args, "teacher", None) is not None:
+        parse_teacher_spec(args.teacher)  # fail on a bad spec before any work
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
