@@ -11,6 +11,9 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from sb3_symvd.experiments.networks import PlainCnnExtractor
+from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS
+
 
 @dataclass(frozen=True)
 class Configuration:
@@ -77,8 +80,8 @@ class Preset:
     """Compute-dependent settings shared by every configuration of a sweep.
 
     ``algo_kwargs`` go to ``SymVDSAC`` unchanged (SB3 names); ``cnn_policy_kwargs`` / ``equi_policy_kwargs`` are the
-    ``policy_kwargs`` of the non-equivariant and the equivariant student; ``teacher`` is a
-    ``sb3_symvd.teachers.make_teacher`` spec in which ``{task}`` is replaced by the task name.
+    ``policy_kwargs`` of the non-equivariant and the equivariant student; ``teacher`` is the default
+    ``sb3_symvd.teachers.make_teacher`` spec and ``teachers`` maps task names to their own (calibrated) specs.
     """
 
     total_timesteps: int
@@ -89,8 +92,13 @@ class Preset:
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
     cnn_policy_kwargs: dict[str, Any] = field(default_factory=dict)
     equi_policy_kwargs: dict[str, Any] = field(default_factory=dict)
-    teacher: dict[str, Any] = field(default_factory=lambda: {"kind": "imperfect_planner", "task": "{task}"})
+    teacher: dict[str, Any] = field(default_factory=lambda: {"kind": "planner"})
+    teachers: dict[str, dict[str, Any]] = field(default_factory=dict)
     n_final_eval_episodes: int = 20  # episodes per split for the generalisation test
+
+    def teacher_for(self, task: str) -> dict[str, Any]:
+        """The teacher spec of ``task``."""
+        return dict(self.teachers.get(task, self.teacher))
 
     def with_overrides(self, overrides: dict[str, Any]) -> Preset:
         """A copy with ``overrides`` applied; dotted keys reach into dict fields (``algo_kwargs.batch_size``)."""
@@ -108,6 +116,16 @@ class Preset:
             else:
                 changes[head] = value
         return dataclasses.replace(self, **changes)
+
+
+def cnn_policy_kwargs(n_hidden: int, encoder: str = "reference") -> dict[str, Any]:
+    """``CnnPolicy`` kwargs of the non-equivariant student matching an equivariant one of ``n_hidden`` fields:
+    the same encoder layers with plain convolutions (:class:`PlainCnnExtractor`) and the same head widths."""
+    return {
+        "features_extractor_class": PlainCnnExtractor,
+        "features_extractor_kwargs": {"n_hidden": n_hidden, "encoder": encoder},
+        "net_arch": {"pi": [], "qf": [4 * n_hidden]},
+    }
 
 
 def _paper_preset() -> Preset:
@@ -128,7 +146,8 @@ def _paper_preset() -> Preset:
             "learning_starts": 0,
             "n_demo_episodes": 100,
         },
-        equi_policy_kwargs={},
+        cnn_policy_kwargs=cnn_policy_kwargs(64),
+        equi_policy_kwargs={"n_hidden": 64, "encoder": "reference"},
         n_final_eval_episodes=100,
     )
 
@@ -151,6 +170,8 @@ def _cpu_preset() -> Preset:
             "learning_starts": 0,
             "n_demo_episodes": 100,
         },
+        cnn_policy_kwargs=cnn_policy_kwargs(CPU_PRESET_POLICY_KWARGS["cpu"]["n_hidden"]),
+        equi_policy_kwargs=dict(CPU_PRESET_POLICY_KWARGS["cpu"]),
         n_final_eval_episodes=20,
     )
 

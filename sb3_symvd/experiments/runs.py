@@ -70,13 +70,26 @@ class RunSpec:
 
 
 def env_id_for(task: str) -> str:
-    """The Gymnasium id of ``task``: a name of :data:`TASKS`, or any registered / ``module:Id`` Gymnasium id."""
+    """The Gymnasium id of ``task``: a name of :data:`TASKS`, a registered id, a ``module:RegisteredId`` or a
+    ``module:EnvClass`` entry point (registered here as ``module.EnvClass-v0``, also inside worker processes)."""
     if task in TASKS:
         importlib.import_module("sb3_symvd.envs")  # registers the symvd/ namespace
         return TASKS[task]
-    if ":" in task or task in gym.registry:
+    if task in gym.registry:
         return task
-    raise ValueError(f"Unknown task {task!r}; expected one of {sorted(TASKS)} or a registered Gymnasium id")
+    module_name, sep, attr = task.partition(":")
+    if sep:
+        module = importlib.import_module(module_name)
+        if attr in gym.registry:
+            return attr
+        if isinstance(getattr(module, attr, None), type):
+            env_id = f"{module_name}.{attr}-v0"
+            if env_id not in gym.registry:
+                gym.register(env_id, entry_point=task)
+            return env_id
+    raise ValueError(
+        f"Unknown task {task!r}; expected one of {sorted(TASKS)}, a registered Gymnasium id, or 'module:EnvClass'"
+    )
 
 
 def make_env(spec: RunSpec, n_envs: int, seed: int, extra_kwargs: dict[str, Any] | None = None) -> VecEnv:
@@ -85,16 +98,9 @@ def make_env(spec: RunSpec, n_envs: int, seed: int, extra_kwargs: dict[str, Any]
     return make_vec_env(env_id_for(spec.task), n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
 
 
-def make_teacher_for(spec: RunSpec):
-    """The run's teacher from the preset's ``make_teacher`` spec (``{task}`` filled in)."""
-    from sb3_symvd.teachers import make_teacher
-
-    teacher_spec = {k: (v.format(task=spec.task) if isinstance(v, str) else v) for k, v in spec.preset.teacher.items()}
-    return make_teacher(teacher_spec)
-
-
-def build_model(spec: RunSpec, env: VecEnv, teacher: Any):
-    """The ``SymVDSAC`` student of the run's configuration (SAC = ``distill="none"``, still pre-filled with demos)."""
+def build_model(spec: RunSpec, env: VecEnv):
+    """The ``SymVDSAC`` student of the run's configuration (SAC = ``distill="none"``, still pre-filled with the
+    teacher's demonstrations, as every configuration of the paper)."""
     from sb3_symvd import SymVDSAC
 
     configuration = get_configuration(spec.config)
@@ -103,9 +109,10 @@ def build_model(spec: RunSpec, env: VecEnv, teacher: Any):
     return SymVDSAC(
         configuration.policy,
         env,
-        teacher=teacher,
+        teacher=spec.preset.teacher_for(spec.task),
         distill=configuration.distill,
         lambda_schedule=configuration.lambda_schedule,
+        eval_freq=preset.eval_freq,
         policy_kwargs=dict(policy_kwargs),
         seed=spec.seed,
         tensorboard_log=str(spec.path / "tb"),
@@ -115,12 +122,10 @@ def build_model(spec: RunSpec, env: VecEnv, teacher: Any):
 
 
 def current_lambda(model: Any) -> float:
-    """The distillation weight the student uses now (NaN when it has none)."""
-    controller = getattr(model, "lambda_controller", None)
-    lam = getattr(controller, "lam", None)
-    if lam is None:
-        lam = getattr(model, "lambda_", None)
-    return float(lam) if lam is not None else math.nan
+    """The distillation weight the student uses now (NaN for a student without distillation)."""
+    if getattr(model, "distill", "none") == "none":
+        return math.nan
+    return float(model.lambda_)
 
 
 class ProgressRecorder(BaseCallback):
@@ -179,12 +184,9 @@ class ProgressRecorder(BaseCallback):
 
 
 def teacher_reward_of(model: Any) -> float:
-    """The teacher's average reward as the student measured it while pre-filling its buffer (NaN if unknown)."""
-    for name in ("teacher_reward", "teacher_mean_reward"):
-        value = getattr(model, name, None)
-        if value is not None:
-            return float(value)
-    return math.nan
+    """The teacher's average reward as the student measured it while pre-filling its buffer (NaN if none)."""
+    value = getattr(model, "teacher_reward", None)
+    return math.nan if value is None else float(value)
 
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
@@ -206,7 +208,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     env = make_env(spec, spec.preset.n_envs, spec.seed)
     eval_env = make_env(spec, 1, spec.seed + 10_000)
     try:
-        model = build_model(spec, env, make_teacher_for(spec))
+        model = build_model(spec, env)
         recorder = ProgressRecorder(spec, eval_env, run_dir / "progress.csv")
         model.learn(spec.preset.total_timesteps, callback=recorder, tb_log_name=spec.config)
         final = {

@@ -17,12 +17,14 @@ def standard_error(values: np.ndarray) -> float:
     return float(np.std(values, ddof=1) / np.sqrt(values.size)) if values.size > 1 else 0.0
 
 
-def iqm(values: np.ndarray) -> float:
-    """Interquartile mean of all ``values`` (flattened): ``scipy.stats.trim_mean`` with 25% cut on each side."""
-    values = np.asarray(values, dtype=float).ravel()
+def iqm(values: np.ndarray, axis: int | None = None) -> float | np.ndarray:
+    """Interquartile mean (``scipy.stats.trim_mean``, 25% cut on each side) of all ``values``, or along ``axis``."""
+    values = np.asarray(values, dtype=float)
     if values.size == 0:
         raise ValueError("iqm of an empty set of scores")
-    return float(stats.trim_mean(values, 0.25))
+    if axis is None:
+        return float(stats.trim_mean(values.ravel(), 0.25))
+    return stats.trim_mean(values, 0.25, axis=axis)
 
 
 def stratified_bootstrap_ci(
@@ -32,7 +34,8 @@ def stratified_bootstrap_ci(
     confidence: float = 0.95,
     seed: int = 0,
 ) -> tuple[float, float, float]:
-    """(point estimate, lower, upper) of ``statistic`` over all runs, resampling runs with replacement *within* each
+    """(point estimate, lower, upper) of ``statistic`` (called as ``statistic(scores)`` and
+    ``statistic(resamples, axis=1)``) over all runs, resampling runs with replacement *within* each
     task (the strata), so every resample keeps each task's number of runs.
 
     :param scores_per_task: one 1-D array of run scores (one per seed) per task.
@@ -44,9 +47,8 @@ def stratified_bootstrap_ci(
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     rng = np.random.default_rng(seed)
     point = statistic(np.concatenate(strata))
-    resampled = np.empty(n_resamples)
-    for i in range(n_resamples):
-        resampled[i] = statistic(np.concatenate([s[rng.integers(0, s.size, s.size)] for s in strata]))
+    resampled = np.concatenate([s[rng.integers(0, s.size, (n_resamples, s.size))] for s in strata], axis=1)
+    values = statistic(resampled, axis=1)
     alpha = (1.0 - confidence) / 2.0
-    low, high = np.quantile(resampled, [alpha, 1.0 - alpha])
+    low, high = np.quantile(values, [alpha, 1.0 - alpha])
     return point, float(low), float(high)

@@ -1,0 +1,177 @@
+"""The experiment runner (parallel sweep, crash reporting, retries, resume), the statistics and the figures."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from toy_env import ToyReachGraspEnv
+
+from sb3_symvd.experiments import RESULT_COLUMNS, collect, get_preset, plan_runs, sweep
+from sb3_symvd.experiments.cli import main, parse_overrides
+from sb3_symvd.experiments.plotting import load_results, results_table
+from sb3_symvd.experiments.stats import iqm, standard_error, stratified_bootstrap_ci
+
+TOY = "toy_env:ToyReachGraspEnv"
+
+
+class DiesOnceEnv(ToyReachGraspEnv):
+    """Kills its worker process (like a segfault) the first time it is built, then behaves."""
+
+    def __init__(self, marker: str, **kwargs):
+        super().__init__(**kwargs)
+        if not os.path.exists(marker):
+            Path(marker).touch()
+            os._exit(3)
+
+
+class AlwaysFailsEnv(ToyReachGraspEnv):
+    def reset(self, *, seed=None, options=None):
+        raise RuntimeError("simulated simulator failure")
+
+
+def tiny_preset(**overrides):
+    settings = {
+        "total_timesteps": 40,
+        "eval_freq": 20,
+        "n_eval_episodes": 2,
+        "env_kwargs": {"size": 16, "max_steps": 6},
+        "teacher": {"kind": "imperfect_planner", "epsilon": 0.5},
+        "algo_kwargs.n_demo_episodes": 2,
+        "algo_kwargs.buffer_size": 500,
+        "algo_kwargs.batch_size": 8,
+        **overrides,
+    }
+    return get_preset("cpu").with_overrides(settings)
+
+
+def test_sweep_in_worker_processes_reports_retries_and_resumes(tmp_path):
+    preset = tiny_preset()
+    good = plan_runs("distillation", [TOY], [0], preset, tmp_path, configs=["naive"])
+    flaky = plan_runs(
+        "distillation",
+        ["test_experiments:DiesOnceEnv"],
+        [0],
+        preset,
+        tmp_path,
+        configs=["naive"],
+        train_env_kwargs={"marker": str(tmp_path / "died_once")},
+    )
+    broken = plan_runs("distillation", ["test_experiments:AlwaysFailsEnv"], [0], preset, tmp_path, configs=["sac"])
+    report = sweep(good + flaky + broken, backend="local", workers=2, retries=1, log=lambda _: None)
+
+    assert sorted(report.completed) == sorted([good[0].name, flaky[0].name])
+    assert list(report.failed) == [broken[0].name] and "simulated simulator failure" in report.failed[broken[0].name]
+    assert not report.ok and broken[0].name in report.summary()
+    # every failed attempt leaves its traceback (attempt 1 may have been cut short by the worker death instead)
+    assert (broken[0].path / "attempt_1.error").is_file()
+    assert "RuntimeError: simulated simulator failure" in (broken[0].path / "attempt_2.error").read_text()
+    assert (flaky[0].path / "attempt_1.error").is_file()  # the worker death was recorded, then retried
+
+    frame = collect(good + flaky + broken)
+    assert list(frame.columns) == list(RESULT_COLUMNS)
+    assert set(frame["task"]) == {TOY, "test_experiments:DiesOnceEnv"}  # the failed run contributes no rows
+    steps = sorted(frame[frame.task == TOY]["step"])
+    assert steps == [0, 20, 40] and frame["eval_reward"].between(0, 1).all()
+    assert frame["lambda"].between(0, 1).all() and frame["teacher_reward"].between(0, 1).all()
+    assert (frame.groupby("task")["wall_clock"].diff().dropna() >= 0).all()
+    assert any((good[0].path / "tb").rglob("events.out.tfevents.*"))
+
+    resumed = sweep(good + flaky, workers=2, log=lambda _: None)
+    assert sorted(resumed.skipped) == sorted([good[0].name, flaky[0].name]) and not resumed.completed
+
+
+def test_cli_run_serial_writes_csv_figures_and_table(tmp_path, capsys):
+    args = ["run", "--experiment", "adaptive", "--tasks", TOY, "--seeds", "1", "--backend", "serial"]
+    args += ["--out", str(tmp_path), "--configs", "naive_constant", "--set"]
+    args += ["total_timesteps=20", "eval_freq=20", "n_eval_episodes=1", 'env_kwargs={"size": 16, "max_steps": 4}']
+    args += ['teacher={"kind": "imperfect_planner", "epsilon": 0.5}', "algo_kwargs.n_demo_episodes=1"]
+    args += ["algo_kwargs.batch_size=4"]
+    assert main(args) == 0
+    frame = load_results(tmp_path / "adaptive.csv")
+    assert set(frame["config"]) == {"naive_constant"} and (frame["lambda"] == 1.0).all()  # constant schedule
+    for name in ("adaptive.png", "adaptive_aggregate.png", "adaptive.md"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert "1 completed" in capsys.readouterr().out
+    spec = json.loads(next(tmp_path.rglob("spec.json")).read_text())
+    assert spec["preset"]["total_timesteps"] == 20
+
+
+def small_results() -> pd.DataFrame:
+    rng = np.random.default_rng(0)
+    rows = []
+    for config, rate in [("sac", 0.1), ("naive", 0.3), ("symvd", 0.7)]:
+        for task, teacher in [("block_reaching", 0.45), ("block_pulling", 0.3)]:
+            for seed in range(3):
+                for step in (0, 500, 1000):
+                    reward = float(np.clip(rate * step / 1000 + rng.normal(0, 0.05), 0, 1))
+                    rows.append(
+                        dict(
+                            experiment="distillation",
+                            config=config,
+                            task=task,
+                            seed=seed,
+                            step=step,
+                            eval_reward=reward,
+                            wall_clock=step / 10.0,
+                            teacher_reward=teacher,
+                        )
+                    )
+    frame = pd.DataFrame(rows)
+    frame["lambda"] = 1.0
+    return frame
+
+
+def test_plot_command_from_a_small_csv(tmp_path):
+    csv = tmp_path / "distillation.csv"
+    small_results().to_csv(csv, index=False)
+    assert main(["plot", "--results", str(csv)]) == 0
+    assert (tmp_path / "distillation.png").stat().st_size > 10_000
+    assert (tmp_path / "distillation_aggregate.png").stat().st_size > 10_000
+    table = (tmp_path / "distillation.md").read_text()
+    assert "SymVD (ours)" in table and "teacher (measured)" in table and "0.45" in table
+
+
+def test_results_table_reports_final_mean_and_standard_error():
+    frame = small_results()
+    last = frame[(frame.step == 1000) & (frame.config == "symvd") & (frame.task == "block_reaching")]["eval_reward"]
+    row = next(line for line in results_table(frame).splitlines() if line.startswith("| SymVD"))
+    assert f"{last.mean():.2f} ± {standard_error(last.to_numpy()):.2f} (n=3)" in row
+
+
+def test_load_results_names_missing_columns(tmp_path):
+    path = tmp_path / "bad.csv"
+    pd.DataFrame({"config": ["sac"], "step": [0]}).to_csv(path, index=False)
+    with pytest.raises(ValueError, match="lacks columns.*task"):
+        load_results(path)
+
+
+def test_iqm_and_stratified_bootstrap():
+    assert iqm(np.arange(8.0)) == pytest.approx(3.5)  # mean of 2, 3, 4, 5
+    assert iqm(np.array([0.0, 1.0, 1.0, 1.0, 100.0])) == pytest.approx(1.0)  # outliers trimmed
+    point, low, high = stratified_bootstrap_ci([np.full(5, 0.2), np.full(5, 0.8)])
+    assert point == low == high == pytest.approx(0.5)  # within-task resampling of constant tasks cannot move it
+    rng = np.random.default_rng(1)
+    point, low, high = stratified_bootstrap_ci([rng.uniform(size=10), rng.uniform(size=10)])
+    assert low < point < high
+    with pytest.raises(ValueError, match="every task"):
+        stratified_bootstrap_ci([np.array([])])
+    assert standard_error(np.array([1.0])) == 0.0
+
+
+def test_preset_overrides_and_bad_input():
+    preset = get_preset("cpu").with_overrides(parse_overrides(["algo_kwargs.batch_size=32", "total_timesteps=7"]))
+    assert preset.algo_kwargs["batch_size"] == 32 and preset.total_timesteps == 7
+    assert preset.algo_kwargs["learning_rate"] == get_preset("cpu").algo_kwargs["learning_rate"]
+    with pytest.raises(ValueError, match="Unknown preset setting 'n_stepz'"):
+        get_preset("cpu").with_overrides({"n_stepz": 1})
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        parse_overrides(["batch_size"])
+    with pytest.raises(ValueError, match="Unknown configuration 'symvdd'"):
+        plan_runs("distillation", [TOY], [0], preset, "/tmp/unused", configs=["symvdd"])
+    with pytest.raises(ValueError, match="Unknown preset 'gpu'"):
+        get_preset("gpu")
