@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import optuna
 import pytest
 import yaml
@@ -38,10 +39,12 @@ SMALL = {
     "n_demo_episodes": 2,
     "buffer_size": 2000,
     "batch_size": 16,
-    "env_kwargs": {"obs_size": 32},
+    "env_kwargs": {"obs_size": 32, "max_episode_steps": 10},
     "policy_kwargs": {"n_hidden": 4, "encoder": "reference"},
 }
-ZOO_FLAGS = ["--seed", "0", "--verbose", "0", "--eval-episodes", "1", "--num-threads", "1"]
+ZOO_FLAGS = ["--seed", "0", "--verbose", "0", "--eval-freq", "100", "--eval-episodes", "1", "--num-threads", "1"]
+#: Optimisation trials: 100 steps each, evaluated (and prunable) twice.
+TRIAL_FLAGS = ["-n", "100", "--n-evaluations", "2"]
 
 
 def small_config(tmp_path: Path, algo: str = "symvd_sac", **overrides) -> Path:
@@ -148,6 +151,7 @@ def test_bad_input_fails_before_anything_is_built(tmp_path):
 def test_train_from_yaml_then_enjoy(tmp_path, capsys):
     logs = tmp_path / "logs"
     config = small_config(tmp_path)
+    # --eval-freq: rl-zoo3's EvalCallback must get the YAML's env_kwargs too (rl-zoo3 2.9.2 alone drops them)
     main(["train", "--algo", "symvd_sac", "--env", ENV_ID, "-conf", str(config), "-f", str(logs), *ZOO_FLAGS])
     (run,) = run_dirs(logs, "symvd_sac")
     model_path = run / f"{ENV_ID.replace('/', '-')}.zip"
@@ -155,6 +159,7 @@ def test_train_from_yaml_then_enjoy(tmp_path, capsys):
     assert model.num_timesteps == SMALL["n_timesteps"]
     assert (model.distill, model.lambda_schedule) == ("symmetric", "pd")
     assert model.teacher_reward is not None  # the 2 demonstration episodes were collected
+    assert len(np.load(run / "evaluations.npz")["timesteps"]) == 2  # evaluated at 100 and 200 steps
 
     capsys.readouterr()
     main(["enjoy", "--algo", "symvd_sac", "--env", ENV_ID, "-f", str(logs), "--no-render", "-n", "60"])
@@ -168,17 +173,18 @@ def test_optimize_two_trials_in_default_sqlite_storage(tmp_path):
     config = small_config(tmp_path)
     main(
         ["optimize", "--algo", "symvd_sac", "--env", ENV_ID, "-conf", str(config), "-f", str(logs), *ZOO_FLAGS]
-        + ["--n-trials", "2", "--n-startup-trials", "1", "--pruner", "none"]
+        + [*TRIAL_FLAGS, "--n-trials", "2", "--n-startup-trials", "1", "--pruner", "median"]
     )
     db = logs / "symvd_sac" / "optuna.db"
     study_name = f"symvd_sac_{ENV_ID.replace('/', '-')}"
     study = optuna.load_study(study_name=study_name, storage=f"sqlite:///{db}")
     assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 2
+    assert all(sorted(t.intermediate_values) == [1, 2] for t in study.trials)  # what the pruner sees
     prefix = logs / "symvd_sac" / study_name
     best = yaml.safe_load(prefix.with_name(prefix.name + "_best.yml").read_text())[ENV_ID]
     assert best["kd"] == study.best_params["kd"]
     assert abs(best["kp"]) == study.best_params["kp_abs"]
-    assert best["distill"] == "symmetric" and best["n_timesteps"] == SMALL["n_timesteps"]
+    assert best["distill"] == "symmetric" and best["policy_kwargs"] == SMALL["policy_kwargs"]
     assert prefix.with_name(prefix.name + "_history.png").stat().st_size > 0
 
 
@@ -187,7 +193,7 @@ def test_two_worker_processes_share_one_journal_study(tmp_path):
     config = small_config(tmp_path)
     storage = tmp_path / "shared" / "study.log"
     command = [sys.executable, "-m", "sb3_symvd.zoo", "optimize", "--algo", "symvd_sac", "--env", ENV_ID]
-    command += ["-conf", str(config), "-f", str(logs), *ZOO_FLAGS, "--n-trials", "1", "--pruner", "none"]
+    command += ["-conf", str(config), "-f", str(logs), *ZOO_FLAGS, *TRIAL_FLAGS, "--n-trials", "1"]
     command += ["--storage", str(storage), "--study-name", "shared_pd"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     workers = [  # rl-zoo3 takes the last --seed

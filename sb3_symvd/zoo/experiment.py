@@ -18,6 +18,7 @@ from typing import Any
 
 import optuna
 import yaml
+from optuna.trial import TrialState
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from rl_zoo3.utils import get_class_by_name
@@ -104,7 +105,12 @@ class ZooExperimentManager(ExperimentManager):
     def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):  # type: ignore[override]
         if "policy_kwargs" in hyperparams:
             hyperparams = {**hyperparams, "policy_kwargs": import_policy_classes(hyperparams["policy_kwargs"])}
-        return super()._preprocess_hyperparams(hyperparams)
+        processed = super()._preprocess_hyperparams(hyperparams)
+        if self._eval_env_kwargs_args is None:
+            # rl-zoo3 2.9.2 keeps the eval envs on the command-line env kwargs, dropping the YAML's env_kwargs
+            # (e.g. obs_size); its documented intent is "use env_kwargs if eval_env_kwargs was not specified".
+            self.eval_env_kwargs = self.env_kwargs
+        return processed
 
     def default_storage(self) -> str:
         """The embedded default: a SQLite file in the algorithm's log folder."""
@@ -112,14 +118,22 @@ class ZooExperimentManager(ExperimentManager):
         path.parent.mkdir(parents=True, exist_ok=True)
         return f"sqlite:///{path}"
 
+    def _load_study(self) -> optuna.Study:
+        return optuna.load_study(storage=open_storage(self.storage), study_name=self.study_name)
+
     def hyperparameters_optimization(self) -> None:
         self.storage = self.storage or self.default_storage()
         self.study_name = self.study_name or f"{self.algo}_{self.env_name}"
         print(f"Optuna study {self.study_name!r} in {self.storage}")
         plots = not self.no_optim_plots
         self.no_optim_plots = True  # rl-zoo3 would open plotly figures; matplotlib images are saved below
-        super().hyperparameters_optimization()
-        study = optuna.load_study(storage=open_storage(self.storage), study_name=self.study_name)
+        try:
+            super().hyperparameters_optimization()
+        except ValueError:
+            # rl-zoo3 asks the study for its best trial, which fails while no trial is complete (all pruned)
+            if self._load_study().get_trials(states=[TrialState.COMPLETE]):
+                raise
+        study = self._load_study()
         report = write_study_report(
             study,
             self.env_name.gym_id,
