@@ -22,12 +22,14 @@ from stable_baselines3 import SAC
 
 import sb3_symvd.envs  # noqa: F401  (registers the symvd/ ids)
 from sb3_symvd import SymVDSAC
+from sb3_symvd.drqfd import DrQfD
 from sb3_symvd.experiments.configs import TASKS
+from sb3_symvd.td3bc import TD3BC
 from sb3_symvd.teachers import parse_teacher_spec
 from sb3_symvd.zoo import PDSearchSpace, ZooConfigError, parse_search_space, register
 from sb3_symvd.zoo.cli import main
-from sb3_symvd.zoo.make_configs import ZOO_ALGO_CONFIGURATIONS
 from sb3_symvd.zoo.make_configs import main as make_configs_main
+from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS
 from sb3_symvd.zoo.sampler import FloatRange, convert_pd_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -93,6 +95,7 @@ def test_register_adds_algorithms_and_pd_sampler():
     assert all(ALGOS[n] is SymVDSAC for n in ("symvd_sac", "naive_sac", "naive_equi_sac", "naive_sac_const"))
     assert isinstance(HYPERPARAMS_SAMPLER["symvd_sac"], PDSearchSpace)
     assert "naive_sac_const" not in HYPERPARAMS_SAMPLER  # constant lambda: nothing for K_P/K_D to tune
+    assert ALGOS["drqfd"] is DrQfD and ALGOS["td3bc"] is TD3BC  # the teacher algorithms
 
 
 # ---------------------------------------------------------------------------------------------------- sampler

@@ -5,7 +5,7 @@ call rl-zoo3 themselves.
 """
 
 from sb3_symvd.zoo.errors import ZooConfigError
-from sb3_symvd.zoo.registry import SYMVD_CONFIGURATIONS, register
+from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS, register
 from sb3_symvd.zoo.sampler import PDSearchSpace, parse_search_space
 
-__all__ = ["SYMVD_CONFIGURATIONS", "PDSearchSpace", "ZooConfigError", "parse_search_space", "register"]
+__all__ = ["ZOO_ALGO_CONFIGURATIONS", "PDSearchSpace", "ZooConfigError", "parse_search_space", "register"]

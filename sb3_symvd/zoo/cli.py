@@ -24,13 +24,11 @@ from pathlib import Path
 
 import sb3_symvd
 from sb3_symvd.zoo.errors import ZooConfigError
-from sb3_symvd.zoo.registry import SYMVD_CONFIGURATIONS, register
+from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS, register
 from sb3_symvd.zoo.sampler import parse_search_space
 
 COMMANDS = ("train", "optimize", "enjoy")
 PRESETS = ("paper", "cpu")
-#: Algorithms whose hyperparameters ship in ``zoo_configs/``.
-CONFIGURED_ALGOS = ("sac", *SYMVD_CONFIGURATIONS)
 
 
 def zoo_configs_dir() -> Path:
@@ -127,7 +125,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     if has_conf and ours.preset is not None:
         raise ZooConfigError("--preset chooses a file of zoo_configs/ and -conf names one: give only one of them")
     algo = _flag_value(zoo_args, "--algo")
-    if not has_conf and algo in CONFIGURED_ALGOS:
+    if not has_conf and algo in ZOO_ALGO_CONFIGURATIONS:
         zoo_args += ["-conf", str(default_config(algo, ours.preset or "paper"))]
     from rl_zoo3.train import train
 

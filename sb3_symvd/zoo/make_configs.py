@@ -23,15 +23,7 @@ import yaml
 
 from sb3_symvd.experiments.configs import CONFIGURATIONS, TASKS, Preset, get_preset
 from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS
-
-#: zoo algorithm name -> configuration name of :data:`CONFIGURATIONS`. ``sac`` is rl-zoo3's own SB3 SAC.
-ZOO_ALGO_CONFIGURATIONS: dict[str, str] = {
-    "sac": "sac",
-    "naive_sac": "naive",
-    "symvd_sac": "symvd",
-    "naive_equi_sac": "naive_equi",
-    "naive_sac_const": "naive_constant",
-}
+from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS
 
 #: The reference Equi-SAC settings (initial temperature 0.01, target entropy -5) where the presets are silent.
 REFERENCE_SAC_KWARGS: dict[str, Any] = {"ent_coef": "auto_0.01", "target_entropy": -5.0}

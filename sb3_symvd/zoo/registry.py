@@ -3,8 +3,9 @@
 rl-zoo3 picks the algorithm class from ``rl_zoo3.utils.ALGOS[--algo]``, the YAML file from the algorithm name, the
 log folder ``logs/<algo>/`` from it too, and the Optuna sampler from ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER``
 (``HYPERPARAMS_CONVERTER`` to reload a trial with ``--trial-id``). So each paper configuration is its own algorithm
-name, all mapped to :class:`~sb3_symvd.SymVDSAC`; the configuration itself (policy, ``distill``,
-``lambda_schedule``, teacher) lives in ``zoo_configs/<algo>.yml``. Plain SAC keeps rl-zoo3's own ``sac``.
+name (:data:`ZOO_ALGO_CONFIGURATIONS`), all mapped to :class:`~sb3_symvd.SymVDSAC`; the configuration itself
+(policy, ``distill``, ``lambda_schedule``, teacher) lives in ``zoo_configs/<algo>.yml``. Plain SAC keeps rl-zoo3's own
+``sac``. The PD sampler is registered for the configurations whose lambda is adaptive.
 """
 
 from __future__ import annotations
@@ -15,17 +16,25 @@ from rl_zoo3 import hyperparams_opt
 from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_symvd.experiments.configs import CONFIGURATIONS, Configuration
 from sb3_symvd.symvd_sac import SymVDSAC
 from sb3_symvd.zoo.sampler import PDSearchSpace, convert_pd_params
 
-#: Paper configurations run by SymVDSAC: algorithm name -> (what it is, whether lambda is adaptive).
-SYMVD_CONFIGURATIONS: dict[str, tuple[str, bool]] = {
-    "symvd_sac": ("SymVD: EquiCnnPolicy + symmetric distillation + adaptive lambda", True),
-    "naive_sac": ("NaiveDistill+NonEqui: CnnPolicy + naive distillation + adaptive lambda", True),
-    "naive_equi_sac": ("NaiveDistill+Equi: EquiCnnPolicy + naive distillation + adaptive lambda", True),
-    "naive_sac_const": ("ablation: CnnPolicy + naive distillation + constant lambda = 1", False),
-    "equi_sac": ("NoDistill+Equi: EquiCnnPolicy, SAC loss only (teacher demos still pre-fill the buffer)", False),
+#: zoo algorithm name -> configuration name in :data:`sb3_symvd.experiments.configs.CONFIGURATIONS`.
+#: ``sac`` is rl-zoo3's own SB3 SAC (with rl-zoo3's SAC sampler); the others run SymVDSAC.
+ZOO_ALGO_CONFIGURATIONS: dict[str, str] = {
+    "sac": "sac",
+    "naive_sac": "naive",
+    "symvd_sac": "symvd",
+    "naive_equi_sac": "naive_equi",
+    "naive_sac_const": "naive_constant",
 }
+
+
+def symvd_configurations() -> dict[str, Configuration]:
+    """The zoo algorithms that SymVDSAC runs, with their configuration."""
+    return {name: CONFIGURATIONS[config] for name, config in ZOO_ALGO_CONFIGURATIONS.items() if name != "sac"}
+
 
 #: Teacher algorithms of the package, registered when their modules exist: name -> (module, class name).
 TEACHER_ALGORITHMS: dict[str, tuple[str, str]] = {
@@ -58,11 +67,12 @@ def register(search_space: PDSearchSpace | None = None) -> list[str]:
     :return: the algorithm names registered.
     """
     sampler = search_space or PDSearchSpace()
-    for name, (_, adaptive) in SYMVD_CONFIGURATIONS.items():
+    symvd = symvd_configurations()
+    for name, configuration in symvd.items():
         ALGOS[name] = SymVDSAC
-        if adaptive:
+        if configuration.lambda_schedule == "pd" and configuration.distill != "none":
             hyperparams_opt.HYPERPARAMS_SAMPLER[name] = sampler
             hyperparams_opt.HYPERPARAMS_CONVERTER[name] = convert_pd_params
     teachers = _teacher_algorithms()
     ALGOS.update(teachers)
-    return [*SYMVD_CONFIGURATIONS, *teachers]
+    return [*symvd, *teachers]
