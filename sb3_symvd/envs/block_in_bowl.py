@@ -10,7 +10,14 @@ import pybullet as pb
 from sb3_symvd.envs.assets import BOWL_COM_HEIGHT, BOWL_HEIGHT, load_bowl
 from sb3_symvd.envs.base import ManipulationEnv
 from sb3_symvd.envs.block_stacking import GRASP_LIFT
-from sb3_symvd.envs.grasping import SETTLED_SPEED, carry_action, closing_yaw, grasp_action, object_speed
+from sb3_symvd.envs.grasping import (
+    SETTLED_SPEED,
+    carry_action,
+    closing_yaw,
+    forget_contacts,
+    grasp_action,
+    object_speed,
+)
 
 _CUBE = 0.05
 #: The bowl counts as upright while its axis is within this angle of +z.
@@ -39,6 +46,7 @@ class BlockInBowlEnv(ManipulationEnv):
         self.bowl = self.add_body(load_bowl)
 
     def _reset_scene(self, rng: np.random.Generator) -> None:
+        forget_contacts(self, [self.cube, self.bowl])
         cube_xy, bowl_xy = self.sample_positions(rng, 2)
         self.place_body(self.cube, [*cube_xy, _CUBE / 2], rng.uniform(0.0, 2 * math.pi))
         self.place_body(self.bowl, [*bowl_xy, BOWL_COM_HEIGHT], rng.uniform(0.0, 2 * math.pi))

@@ -11,6 +11,7 @@ from sb3_symvd.envs.grasping import (
     SETTLED_SPEED,
     carry_action,
     closing_yaw,
+    forget_contacts,
     grasp_action,
     object_speed,
 )
@@ -40,6 +41,7 @@ class BlockStackingEnv(ManipulationEnv):
         self.cubes = (self.add_block(color=(0.9, 0.3, 0.2, 1.0)), self.add_block(color=(0.2, 0.5, 0.9, 1.0)))
 
     def _reset_scene(self, rng: np.random.Generator) -> None:
+        forget_contacts(self, list(self.cubes))
         for cube, xy in zip(self.cubes, self.sample_positions(rng, 2)):
             self.place_body(cube, [*xy, _CUBE / 2], rng.uniform(0.0, 2 * math.pi))
 

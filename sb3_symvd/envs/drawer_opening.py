@@ -9,7 +9,7 @@ import pybullet as pb
 
 from sb3_symvd.envs.assets import DRAWER_JOINT, drawer_opening, handle_pose, load_drawer
 from sb3_symvd.envs.base import WORKSPACE_CENTRE, ManipulationEnv
-from sb3_symvd.envs.grasping import YAW_TOLERANCE, reachable_yaw
+from sb3_symvd.envs.grasping import YAW_TOLERANCE, forget_contacts, reachable_yaw
 
 #: The closed fingers hook the bar from behind: the TCP sits this far on the cabinet side of the bar's axis ...
 HOOK_BACK = 0.027
@@ -38,6 +38,7 @@ class DrawerOpeningEnv(ManipulationEnv):
         pb.setJointMotorControl2(self.drawer, DRAWER_JOINT, pb.VELOCITY_CONTROL, force=0.0, physicsClientId=self.client)
 
     def _reset_scene(self, rng: np.random.Generator) -> None:
+        forget_contacts(self, [self.drawer])
         direction = rng.uniform(0.0, 2 * math.pi)
         distance = rng.uniform(*DISTANCE_RANGE)
         xy = WORKSPACE_CENTRE + distance * np.array([math.cos(direction), math.sin(direction)])

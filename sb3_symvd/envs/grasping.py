@@ -32,6 +32,18 @@ Z_TOLERANCE = 0.008
 YAW_TOLERANCE = 0.05
 
 
+def forget_contacts(env: ManipulationEnv, bodies: list[int]) -> None:
+    """Drop Bullet's cached contacts of ``bodies`` before they are placed for a new episode.
+
+    ``restoreState`` does not reset the persistent contact manifolds, whose warm-start impulses then make the first
+    steps after a reset depend on the previous episode (seen with the compound bowl). Moving the bodies far apart
+    and running one collision pass discards those manifolds, so a seeded reset is exactly reproducible.
+    """
+    for i, body in enumerate(bodies):
+        env.place_body(body, [10.0 + i, 10.0, 1.0])
+    pb.performCollisionDetection(physicsClientId=env.client)
+
+
 def object_speed(env: ManipulationEnv, body: int) -> float:
     """Linear speed of a body's centre of mass (m/s)."""
     return float(np.linalg.norm(pb.getBaseVelocity(body, physicsClientId=env.client)[0]))

@@ -9,7 +9,7 @@ import pybullet as pb
 
 from sb3_symvd.envs.assets import PICKING_OBJECTS, load_picking_object
 from sb3_symvd.envs.base import ManipulationEnv
-from sb3_symvd.envs.grasping import closing_yaw, grasp_action
+from sb3_symvd.envs.grasping import closing_yaw, forget_contacts, grasp_action
 
 
 class ObjectPickingEnv(ManipulationEnv):
@@ -33,6 +33,9 @@ class ObjectPickingEnv(ManipulationEnv):
         self.item_index = 0
 
     def _reset_scene(self, rng: np.random.Generator) -> None:
+        # ``reset`` may draw several scenes (``init_sector``) without restoring: bring back the items parked last draw
+        self._active = list(self.items)
+        forget_contacts(self, self.items)
         self.item_index = int(rng.integers(len(PICKING_OBJECTS)))
         (xy,) = self.sample_positions(rng, 1)
         yaw = rng.uniform(0.0, 2 * math.pi)
