@@ -402,16 +402,16 @@ class ManipulationEnv(gym.Env):
     # ============================================================================================ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        pb.restoreState(self._snapshot, physicsClientId=self.client)
-        self._active = list(self.objects)
-        self._yaw = 0.0
-        self.robot.teleport(np.array([*WORKSPACE_CENTRE, START_Z]), 0.0, MAX_OPENING)
         for _ in range(1000):
+            pb.restoreState(self._snapshot, physicsClientId=self.client)
+            self._active = list(self.objects)
             self._reset_scene(self.np_random)
             if self.init_sector is None or self._in_sector(self.scene_angle()):
                 break
         else:
             raise RuntimeError(f"no initial scene of {self.task_name} in init_sector={self.init_sector} in 1000 draws")
+        self._yaw = 0.0
+        self.robot.teleport(np.array([*WORKSPACE_CENTRE, START_Z]), 0.0, MAX_OPENING)
         self.rotate_scene(self.init_rotation)
         self._steps = 0
         self._needs_reset = False

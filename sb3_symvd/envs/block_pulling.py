@@ -15,8 +15,8 @@ class BlockPullingEnv(ManipulationEnv):
     """Two flat blocks (10 x 10 x 5 cm, 0.5 kg, friction 1), centres 0.17 m apart, uniform yaws, placed at least
     0.08 m from the workspace edge. Success: the blocks touch (closest distance below 2 mm).
 
-    Expert: open gripper, jaw across the line between the blocks, 8 cm behind the block nearer to the gripper on the
-    far side from the other, down to z 0.03, sweep toward the other block.
+    Expert: open gripper, jaw across the line between the blocks, behind the block nearer to the gripper on the
+    far side from the other (10 cm: clear of a turned block's corners), down to z 0.03, sweep toward the other block.
     """
 
     task_name = "block_pulling"
@@ -49,6 +49,6 @@ class BlockPullingEnv(ManipulationEnv):
         behind = {}
         for name, (pulled, other) in {"a": (a, b), "b": (b, a)}.items():
             u = (other - pulled) / np.linalg.norm(other - pulled)
-            behind[name] = (pulled - 0.08 * u, other, u)
+            behind[name] = (pulled - 0.1 * u, other, u)
         start, end, u = min(behind.values(), key=lambda item: float(np.linalg.norm(item[0] - gripper)))
         return self.sweep_action(start, end, z_low=0.03, yaw=math.atan2(u[1], u[0]), opening=1.0)

@@ -23,6 +23,7 @@ import pybullet_data
 ARM_JOINTS = tuple(range(7))
 FINGER_JOINTS = (9, 10)
 TCP_LINK = 11
+BASE_POSITION = (-0.05, 0.0, 0.0)
 #: Largest distance between the finger pads (metres).
 MAX_OPENING = 0.08
 _REST = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, math.pi / 4)
@@ -30,21 +31,25 @@ _DOWN_ROLL = math.pi
 
 
 class PandaRobot:
-    """A fixed-base Panda at the world origin in ``client``.
+    """A fixed-base Panda in ``client``, its base at ``BASE_POSITION`` (5 cm behind the origin, which keeps the IK
+    exact closer to the near edge of the workspace).
 
     :param client: pybullet physics client id.
     :param finger_force: force limit of each finger motor (N).
-    :param arm_force: force limit of each arm motor (N m).
+    :param arm_force: force limit of each arm motor (N m): a stiff position-controlled arm, so that the TCP lands
+        on its target within ~1 mm whatever the arm's configuration (which C4-rotated scenes rely on).
     """
 
-    def __init__(self, client: int, finger_force: float = 40.0, arm_force: float = 200.0):
+    def __init__(self, client: int, finger_force: float = 40.0, arm_force: float = 1000.0):
         self.client = client
         self.finger_force = finger_force
         self.arm_force = arm_force
         path = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
-        self.body = pb.loadURDF(path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client)
+        self.body = pb.loadURDF(
+            path, BASE_POSITION, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client
+        )
         self._kin_client = pb.connect(pb.DIRECT)
-        self._kin_body = pb.loadURDF(path, useFixedBase=True, physicsClientId=self._kin_client)
+        self._kin_body = pb.loadURDF(path, BASE_POSITION, useFixedBase=True, physicsClientId=self._kin_client)
         infos = [pb.getJointInfo(self.body, j, physicsClientId=client) for j in ARM_JOINTS]
         self._lower = [i[8] for i in infos] + [0.0, 0.0]
         self._upper = [i[9] for i in infos] + [0.04, 0.04]
@@ -155,7 +160,7 @@ class PandaRobot:
             pb.POSITION_CONTROL,
             targetPositions=list(q),
             forces=[self.arm_force] * 7,
-            positionGains=[0.3] * 7,
+            positionGains=[0.6] * 7,
             physicsClientId=self.client,
         )
 
