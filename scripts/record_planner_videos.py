@@ -1,0 +1,68 @@
+"""Write one planner episode per task as a GIF: the front view (what a VLA sees) next to the student's heightmap.
+
+python scripts/record_planner_videos.py --out videos/           # every available task
+python scripts/record_planner_videos.py --tasks BlockPulling --seed 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+
+import gymnasium as gym
+import imageio.v2 as imageio
+import numpy as np
+
+import sb3_symvd  # noqa: F401  (registers the ids)
+from sb3_symvd.envs import TASKS, env_id
+
+#: Heights at or above this many metres are drawn white.
+_HEIGHT_RANGE = 0.2
+
+
+def heightmap_frame(obs: np.ndarray, size: int = 224) -> np.ndarray:
+    """The heightmap channel as a grey RGB image (rows world +x downwards, columns world +y to the right), with a
+    green border while the gripper holds something."""
+    grey = (np.clip(obs[0] / _HEIGHT_RANGE, 0.0, 1.0) * 255).astype(np.uint8)
+    repeat = max(size // grey.shape[0], 1)
+    grey = np.kron(grey, np.ones((repeat, repeat), np.uint8))
+    frame = np.zeros((size, size, 3), np.uint8)
+    frame[: grey.shape[0], : grey.shape[1]] = grey[:size, :size, None]
+    if obs[1, 0, 0] > 0.5:
+        frame[:4], frame[-4:], frame[:, :4], frame[:, -4:] = (0, 200, 0), (0, 200, 0), (0, 200, 0), (0, 200, 0)
+    return frame
+
+
+def record(name: str, out_dir: str, seed: int, fps: int) -> str:
+    env = gym.make(env_id(name), render_mode="rgb_array")
+    obs, _ = env.reset(seed=seed)
+    frames = [np.concatenate([env.render(), heightmap_frame(obs)], axis=1)]
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(env.unwrapped.planner_action())
+        frames.append(np.concatenate([env.render(), heightmap_frame(obs)], axis=1))
+        done = terminated or truncated
+    frames += [frames[-1]] * fps  # hold the last frame for a second
+    env.close()
+    path = os.path.join(out_dir, f"{env.unwrapped.task_name}.gif")
+    imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
+    print(f"{path}: {len(frames) - fps} frames, success={info['is_success']}")
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", nargs="*", default=None, help="task names (default: every available task)")
+    parser.add_argument("--out", default="videos")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fps", type=int, default=4)
+    args = parser.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    names = args.tasks or [n for n, ep in TASKS.items() if importlib.util.find_spec(ep.split(":")[0]) is not None]
+    for name in names:
+        record(name, args.out, args.seed, args.fps)
+
+
+if __name__ == "__main__":
+    main()
