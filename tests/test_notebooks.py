@@ -1,0 +1,60 @@
+"""The notebooks run end to end (nbclient) at tiny settings, on the real environments and components."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat
+from nbclient import NotebookClient
+from test_experiments import small_results
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+
+
+def execute(name: str, env: dict[str, str], monkeypatch) -> nbformat.NotebookNode:
+    for key, value in {"OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg", **env}.items():
+        monkeypatch.setenv(key, value)  # the kernel inherits this process's environment
+    notebook = nbformat.read(NOTEBOOKS / name, as_version=4)
+    resources = {"metadata": {"path": str(NOTEBOOKS)}}
+    NotebookClient(notebook, timeout=300, kernel_name="python3", resources=resources).execute()
+    return notebook
+
+
+def outputs(notebook: nbformat.NotebookNode) -> str:
+    texts = []
+    for cell in notebook.cells:
+        for output in cell.get("outputs", []):
+            texts.append(output.get("text", "") + str(output.get("data", {}).get("text/markdown", "")))
+    return "\n".join(texts)
+
+
+def test_quickstart_trains_a_symvd_student(monkeypatch):
+    tiny = {
+        "SYMVD_NB_TIMESTEPS": "12",
+        "SYMVD_NB_EVAL_FREQ": "6",
+        "SYMVD_NB_EVAL_EPISODES": "1",
+        "SYMVD_NB_DEMO_EPISODES": "2",
+        "SYMVD_NB_OBS_SIZE": "32",
+        "SYMVD_NB_MAX_EPISODE_STEPS": "4",
+        "SYMVD_NB_BATCH_SIZE": "4",
+    }
+    text = outputs(execute("quickstart.ipynb", tiny, monkeypatch))
+    assert "teacher reward (measured on its 2 demonstration episodes)" in text and "final lambda" in text
+
+
+def test_results_notebook_draws_the_figures(tmp_path, monkeypatch):
+    small_results().to_csv(tmp_path / "distillation.csv", index=False)
+    notebook = execute(
+        "results.ipynb", {"SYMVD_NB_RESULTS_DIR": str(tmp_path), "SYMVD_NB_EXPERIMENTS": "distillation"}, monkeypatch
+    )
+    assert "SymVD (ours)" in outputs(notebook)
+    assert (tmp_path / "notebook_figures" / "distillation.png").is_file()
+    assert (tmp_path / "notebook_figures" / "distillation_aggregate.png").is_file()
+    images = [o for c in notebook.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
+    assert len(images) == 2
+
+
+def test_notebooks_are_committed_without_outputs():
+    for name in ("quickstart.ipynb", "results.ipynb"):
+        notebook = nbformat.read(NOTEBOOKS / name, as_version=4)
+        assert all(not cell.get("outputs") for cell in notebook.cells if cell.cell_type == "code")
