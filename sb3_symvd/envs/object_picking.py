@@ -33,8 +33,6 @@ class ObjectPickingEnv(ManipulationEnv):
         self.item_index = 0
 
     def _reset_scene(self, rng: np.random.Generator) -> None:
-        # ``reset`` may draw several scenes (``init_sector``) without restoring: bring back the items parked last draw
-        self._active = list(self.items)
         forget_contacts(self, self.items)
         self.item_index = int(rng.integers(len(PICKING_OBJECTS)))
         (xy,) = self.sample_positions(rng, 1)
