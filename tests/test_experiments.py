@@ -175,3 +175,20 @@ def test_preset_overrides_and_bad_input():
         plan_runs("distillation", [TOY], [0], preset, "/tmp/unused", configs=["symvdd"])
     with pytest.raises(ValueError, match="Unknown preset 'gpu'"):
         get_preset("gpu")
+
+
+@pytest.mark.slow
+def test_ray_backend_runs_and_reports_failures(tmp_path):
+    """The same sweep as Ray tasks on a local Ray instance (``pip install sb3-symvd[experiments]``)."""
+    ray = pytest.importorskip("ray")
+    preset = tiny_preset()
+    good = plan_runs("distillation", [TOY], [0], preset, tmp_path, configs=["naive"])
+    broken = plan_runs("distillation", ["test_experiments:AlwaysFailsEnv"], [0], preset, tmp_path, configs=["sac"])
+    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).parent)}})
+    try:
+        report = sweep(good + broken, backend="ray", retries=0, log=lambda _: None)
+    finally:
+        ray.shutdown()
+    assert report.completed == [good[0].name] and list(report.failed) == [broken[0].name]
+    assert "simulated simulator failure" in (broken[0].path / "attempt_1.error").read_text()
+    assert len(collect(good)) == 3

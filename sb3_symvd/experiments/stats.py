@@ -1,14 +1,13 @@
 """Aggregate statistics of learning curves: standard error over seeds, IQM with stratified bootstrap CIs.
 
 The IQM (interquartile mean: the mean of the middle 50% of scores) and its stratified bootstrap follow Agarwal et al.
-(2021, "Deep RL at the edge of the statistical precipice"). They are implemented here in numpy/scipy rather than via
-``rliable`` because that package pins ``arch`` and pulls a larger dependency stack than these few lines need.
+(2021, "Deep RL at the edge of the statistical precipice"). They are implemented here in numpy rather than via
+``rliable``, whose dependencies (``arch``, ``scipy``, ``seaborn``, ``absl-py``) are more than these few lines need.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 
 def standard_error(values: np.ndarray) -> float:
@@ -18,13 +17,17 @@ def standard_error(values: np.ndarray) -> float:
 
 
 def iqm(values: np.ndarray, axis: int | None = None) -> float | np.ndarray:
-    """Interquartile mean (``scipy.stats.trim_mean``, 25% cut on each side) of all ``values``, or along ``axis``."""
+    """Interquartile mean of all ``values``, or along ``axis``: sort, drop ``floor(n / 4)`` scores at each end, average
+    the rest (the same cut as ``scipy.stats.trim_mean(values, 0.25)``)."""
     values = np.asarray(values, dtype=float)
     if values.size == 0:
         raise ValueError("iqm of an empty set of scores")
     if axis is None:
-        return float(stats.trim_mean(values.ravel(), 0.25))
-    return stats.trim_mean(values, 0.25, axis=axis)
+        return float(iqm(values.ravel(), axis=0))
+    ordered = np.sort(values, axis=axis)
+    n = ordered.shape[axis]
+    cut = n // 4
+    return np.take(ordered, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
 
 
 def stratified_bootstrap_ci(
