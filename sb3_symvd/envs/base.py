@@ -5,7 +5,7 @@ Scene and robot
     (see :mod:`sb3_symvd.envs.robot`). Workspace ``WORKSPACE = [[0.25, 0.65], [-0.2, 0.2], [0.01, 0.25]]`` (x, y, z
     in metres; the TCP is clipped to it); its centre ``WORKSPACE_CENTRE = (0.45, 0)`` is the centre of every C4
     rotation. Each episode starts with the gripper at the centre, z 0.2, yaw 0, open. Physics at 240 Hz,
-    ``n_substeps`` (20) sub-steps per action; the arm's joint targets are ramped over the first 15 of them.
+    ``n_substeps`` (20) sub-steps per action; the arm's joint targets follow a smoothstep ramp over the first 15.
 
 Action ``Box(-1, 1, (5,))`` = ``[p, dx, dy, dz, dtheta]`` (``sb3_symvd.symmetry.BULLETARM_LAYOUT``)
     ``p`` -> gripper opening ``(p + 1) / 2`` of its 8 cm stroke; ``dx, dy, dz`` -> +-0.05 m world-frame moves of the
@@ -432,8 +432,9 @@ class ManipulationEnv(gym.Env):
         start, goal = self.robot.plan_arm(target, self._yaw)
         ramp = self.n_substeps * 3 // 4
         for i in range(self.n_substeps):
-            if i < ramp:
-                self.robot.drive_arm(start + (goal - start) * (i + 1) / ramp)
+            if i < ramp:  # smoothstep profile: no velocity jump at either end (held objects do not slip)
+                s = (i + 1) / ramp
+                self.robot.drive_arm(start + (goal - start) * (s * s * (3.0 - 2.0 * s)))
             pb.stepSimulation(physicsClientId=self.client)
         self._steps += 1
 

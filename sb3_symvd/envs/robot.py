@@ -64,6 +64,20 @@ class PandaRobot:
                 frictionAnchor=True,
                 physicsClientId=client,
             )
+        # The real Panda's fingers are coupled (URDF mimic joint): a gear constraint keeps them symmetric, so that a
+        # held object cannot slide side to side with both fingers (otherwise a zero-stiffness mode of two motors).
+        gear = pb.createConstraint(
+            self.body,
+            FINGER_JOINTS[0],
+            self.body,
+            FINGER_JOINTS[1],
+            pb.JOINT_GEAR,
+            [1, 0, 0],
+            [0, 0, 0],
+            [0, 0, 0],
+            physicsClientId=client,
+        )
+        pb.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=100, physicsClientId=client)
         self._arm_targets = np.array(_REST)
         self._opening_target = MAX_OPENING
 
