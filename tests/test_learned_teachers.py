@@ -54,8 +54,8 @@ def test_demonstrations_prefill_the_buffer_and_carry_labels(algo):
     model = algo("DrQCnnPolicy", env, n_demo_episodes=6, seed=0, **small())
     model.learn(24)
     buffer = model.replay_buffer
-    n_demo = int(buffer.is_demo.sum())
-    assert model.demos_collected and model.demo_reward == 1.0 and n_demo >= 6 * 5
+    demo_episode_ends = int((buffer.dones * buffer.is_demo).sum())
+    assert model.demos_collected and model.demo_reward == 1.0 and demo_episode_ends >= 6
     demo_rows = buffer.is_demo[: buffer.pos] == 1
     np.testing.assert_allclose(buffer.teacher_actions[: buffer.pos][demo_rows], buffer.actions[: buffer.pos][demo_rows])
     assert np.isnan(buffer.teacher_actions[: buffer.pos][~demo_rows]).all()  # online rows are unlabelled
