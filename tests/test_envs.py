@@ -225,18 +225,29 @@ def test_init_sector_and_rotation(task_id):
 
 
 # ------------------------------------------------------------------------------------------------- planners
-def test_planner_succeeds(task_id):
+def _planner_successes(task_id: str, episodes: int) -> int:
     env = _make(task_id, obs_size=32)
     successes = 0
-    for seed in range(PLANNER_EPISODES):
+    for seed in range(episodes):
         env.reset(seed=1000 + seed)
         terminated = truncated = False
         while not (terminated or truncated):  # the registered TimeLimit ends every episode
             _, reward, terminated, truncated, info = env.step(env.unwrapped.planner_action())
         assert reward == float(info["is_success"])
         successes += info["is_success"]
-    assert successes >= PLANNER_EPISODES - 1, f"planner succeeded in {successes}/{PLANNER_EPISODES} episodes"
     env.close()
+    return successes
+
+
+def test_planner_succeeds(task_id):
+    successes = _planner_successes(task_id, PLANNER_EPISODES)
+    assert successes >= PLANNER_EPISODES - 1, f"planner succeeded in {successes}/{PLANNER_EPISODES} episodes"
+
+
+@pytest.mark.slow
+def test_planner_succeeds_95_of_100(task_id):
+    successes = _planner_successes(task_id, 100)
+    assert successes >= 95, f"planner succeeded in {successes}/100 episodes"
 
 
 def test_planner_action_is_in_the_action_space(task_id):

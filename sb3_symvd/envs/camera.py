@@ -118,13 +118,20 @@ def paint_gripper(
     :param tip_z: height of the finger tips above the floor; painted as the fingers' value.
     :param finger_size: (length along the jaw, thickness across it) of one finger in metres.
     """
-    c, s = np.cos(yaw), np.sin(yaw)
-    along = offsets[..., 0] * c + offsets[..., 1] * s  # along the jaw (the gripper's x axis)
-    across = -offsets[..., 0] * s + offsets[..., 1] * c  # along the closing direction
     half_len, thick = finger_size[0] / 2, finger_size[1]
     inner = opening / 2
-    mask = (np.abs(along) <= half_len) & (np.abs(across) >= inner) & (np.abs(across) <= inner + thick)
-    np.maximum(heights, np.where(mask, np.float32(tip_z), np.float32(0.0)), out=heights)
+    # only the central window that can contain a finger (symmetric about the centre, so exact under rot90)
+    size = heights.shape[0]
+    pixel = abs(offsets[1, 0, 0] - offsets[0, 0, 0])
+    half = min(size // 2, int(np.ceil(np.hypot(half_len, inner + thick) / pixel)) + 1)
+    window = slice(size // 2 - half, size // 2 + half)
+    local = offsets[window, window]
+    c, s = np.cos(yaw), np.sin(yaw)
+    along = local[..., 0] * c + local[..., 1] * s  # along the jaw (the gripper's x axis)
+    across = np.abs(-local[..., 0] * s + local[..., 1] * c)  # along the closing direction
+    mask = (np.abs(along) <= half_len) & (across >= inner) & (across <= inner + thick)
+    view = heights[window, window]
+    view[mask] = np.maximum(view[mask], np.float32(tip_z))
 
 
 def front_view(client: int, size: int = 224, target=(0.35, 0.0, 0.15)) -> np.ndarray:
