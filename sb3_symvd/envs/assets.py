@@ -57,27 +57,39 @@ _TRAY_COLOUR = "0.75 0.6 0.4 1"
 _HANDLE_COLOUR = "0.2 0.2 0.2 1"
 
 
-def _box_xml(name: str, size: tuple[float, float, float], xyz: tuple[float, float, float], colour: str) -> str:
+def _box_xml(
+    name: str,
+    size: tuple[float, float, float],
+    xyz: tuple[float, float, float],
+    colour: str,
+    visual: bool = True,
+    collision: bool = True,
+) -> str:
     s = " ".join(f"{v:.4f}" for v in size)
     o = " ".join(f"{v:.4f}" for v in xyz)
     geom = f'<origin xyz="{o}"/><geometry><box size="{s}"/></geometry>'
-    return (
-        f'<visual name="{name}">{geom}<material name="m_{name}"><color rgba="{colour}"/></material></visual>'
-        f'<collision name="{name}">{geom}</collision>'
-    )
+    xml = ""
+    if visual:
+        xml += f'<visual name="{name}">{geom}<material name="m_{name}"><color rgba="{colour}"/></material></visual>'
+    if collision:
+        xml += f'<collision name="{name}">{geom}</collision>'
+    return xml
 
 
 def drawer_urdf() -> str:
     """URDF text of the drawer (see the module docstring for its frame and sizes)."""
     d, w, h = CABINET_SIZE
     t = _WALL
+    # The cabinet is drawn as one solid box (what the cameras see of it; fewer shapes render faster) and collides
+    # as five walls around the tray's slot.
     cabinet = "".join(
         [
-            _box_xml("bottom", (d, w, t), (0, 0, t / 2), _DRAWER_COLOUR),
-            _box_xml("top", (d, w, t), (0, 0, h - t / 2), _DRAWER_COLOUR),
-            _box_xml("left", (d, t, h - 2 * t), (0, w / 2 - t / 2, h / 2), _DRAWER_COLOUR),
-            _box_xml("right", (d, t, h - 2 * t), (0, -w / 2 + t / 2, h / 2), _DRAWER_COLOUR),
-            _box_xml("back", (t, w - 2 * t, h - 2 * t), (-d / 2 + t / 2, 0, h / 2), _DRAWER_COLOUR),
+            _box_xml("shell", (d, w, h), (0, 0, h / 2), _DRAWER_COLOUR, collision=False),
+            _box_xml("bottom", (d, w, t), (0, 0, t / 2), _DRAWER_COLOUR, visual=False),
+            _box_xml("top", (d, w, t), (0, 0, h - t / 2), _DRAWER_COLOUR, visual=False),
+            _box_xml("left", (d, t, h - 2 * t), (0, w / 2 - t / 2, h / 2), _DRAWER_COLOUR, visual=False),
+            _box_xml("right", (d, t, h - 2 * t), (0, -w / 2 + t / 2, h / 2), _DRAWER_COLOUR, visual=False),
+            _box_xml("back", (t, w - 2 * t, h - 2 * t), (-d / 2 + t / 2, 0, h / 2), _DRAWER_COLOUR, visual=False),
         ]
     )
     # Tray frame: origin on top of the cabinet bottom, front face flush with the cabinet front when closed.

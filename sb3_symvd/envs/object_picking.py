@@ -38,6 +38,10 @@ class ObjectPickingEnv(ManipulationEnv):
         (xy,) = self.sample_positions(rng, 1)
         yaw = rng.uniform(0.0, 2 * math.pi)
         for i, body in enumerate(self.items):
+            # Parked items are taken out of collision detection (their resting contacts with the floor would
+            # double the physics time); they fall freely out of sight and are ignored until the next reset.
+            group, mask = (1, -1) if i == self.item_index else (0, 0)  # pybullet's defaults for a dynamic body
+            pb.setCollisionFilterGroupMask(body, -1, group, mask, physicsClientId=self.client)
             if i != self.item_index:
                 self.park(body)
         self.place_body(self.item, [*xy, PICKING_OBJECTS[self.item_index].rest_height], yaw)
