@@ -8,10 +8,10 @@ latency of a single-observation eval-mode ``predict``.
     python benchmarks/bench_sac_update.py                 # the full table (a few minutes on 2 cores)
     python benchmarks/bench_sac_update.py --reps 3 --only equi-cpu-64 sb3-cnn-64
 
-Variants ending in ``+frozen`` emulate a ``train()`` that sets ``requires_grad=False`` on the critic's own parameters
-during the actor loss (what SB3's SAC does not do), so the actor step skips the critic weight gradients and the
-backward pass through the critic encoder. e2cnn (``pip install -e .[bench]``) needs a bool instead of a uint8 mask in
-``basisexpansion_singleblock.py`` on recent torch; the patch is applied here at run time.
+``equi-*`` and ``e2cnn-*`` variants run SB3's ``SAC.train``; ``symvdsac-*`` variants run ``SymVDSAC.train``
+(``distill="none"``), which freezes the critic for the actor loss, so the actor step skips the critic weight gradients
+and the backward pass through the critic encoder. e2cnn (``pip install -e .[bench]``) needs a bool instead of a uint8
+mask in ``basisexpansion_singleblock.py`` on recent torch; the patch is applied here at run time.
 """
 
 from __future__ import annotations
@@ -93,8 +93,10 @@ def import_patched_e2cnn():
 class E2cnnExtractor(EquiCnnExtractor):
     """The same regular fields as :class:`EquiCnnExtractor`, built from e2cnn ``R2Conv`` / ``PointwiseMaxPool``."""
 
-    def __init__(self, observation_space: spaces.Box, n_hidden: int = 64, encoder: str = "reference", **_: Any):
-        super().__init__(observation_space, n_hidden, encoder)
+    def __init__(
+        self, observation_space: spaces.Box, n_hidden: int = 64, encoder: str = "reference", channels_last: bool = False
+    ):
+        super().__init__(observation_space, n_hidden, encoder, channels_last)
         e2cnn = import_patched_e2cnn()
         enn, gspace = e2cnn.nn, e2cnn.gspaces.Rot2dOnR2(4)
         in_type = enn.FieldType(gspace, observation_space.shape[0] * [gspace.trivial_repr])
@@ -109,39 +111,15 @@ class E2cnnExtractor(EquiCnnExtractor):
         self.cnn = enn.SequentialModule(*layers)
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        return self.cnn(self.e2cnn_tensor(observations)).tensor.flatten(1)
-
-    def e2cnn_tensor(self, observations: th.Tensor):
         from e2cnn.nn import GeometricTensor
 
-        return GeometricTensor(observations, self.in_type)
+        if self.channels_last:
+            observations = observations.contiguous(memory_format=th.channels_last)
+        return self.cnn(GeometricTensor(observations, self.in_type)).tensor.flatten(1)
 
 
 # -------------------------------------------------------------------------------------------------------- variants
-def freeze_critic_in_actor_step(model: SAC) -> None:
-    """Emulate a train() that freezes the critic's own parameters for the actor loss: they are switched off after
-    the critic optimizer step and back on after the actor step."""
-    actor_params = {id(p) for p in model.actor.parameters()}
-    own = [p for p in model.critic.parameters() if id(p) not in actor_params]
-    critic_step, actor_step = model.critic.optimizer.step, model.actor.optimizer.step
-
-    def critic_step_then_freeze(*args, **kwargs):
-        out = critic_step(*args, **kwargs)
-        for p in own:
-            p.requires_grad_(False)
-        return out
-
-    def actor_step_then_thaw(*args, **kwargs):
-        out = actor_step(*args, **kwargs)
-        for p in own:
-            p.requires_grad_(True)
-        return out
-
-    model.critic.optimizer.step = critic_step_then_freeze
-    model.actor.optimizer.step = actor_step_then_thaw
-
-
-def make_model(algo: type[SAC], policy: Any, side: int, frozen: bool = False, **kwargs: Any) -> SAC:
+def make_model(algo: type[SAC], policy: Any, side: int, **kwargs: Any) -> SAC:
     model = algo(policy, RandomImageEnv(side), buffer_size=BUFFER, learning_starts=0, device="cpu", seed=0, **kwargs)
     model.set_logger(Logger(None, []))
     rng = np.random.default_rng(0)
@@ -149,44 +127,53 @@ def make_model(algo: type[SAC], policy: Any, side: int, frozen: bool = False, **
         obs = rng.random((1, 2, side, side), dtype=np.float32)
         action = rng.uniform(-1, 1, (1, 5)).astype(np.float32)
         model.replay_buffer.add(obs, obs, action, rng.random(1), np.zeros(1), [{}])
-    if frozen:
-        freeze_critic_in_actor_step(model)
     return model
 
 
 def variant_factories() -> dict[str, Callable[[], SAC]]:
+    """Name -> model factory. ``-nocl``: contiguous (NCHW) memory instead of the channels-last default."""
     paper = dict(n_hidden=64, encoder="reference")
-    sb3_cnn = dict(normalize_images=False)
-    factories: dict[str, Callable[[], SAC]] = {
-        "sb3-cnn-128": lambda: make_model(SAC, "CnnPolicy", 128, policy_kwargs=sb3_cnn),
-        "equi-n64-128": lambda: make_model(SAC, EquiCnnPolicy, 128, policy_kwargs=paper),
-        "equi-n64-128-cl": lambda: make_model(SAC, EquiCnnPolicy, 128, policy_kwargs=dict(paper, channels_last=True)),
-        "equi-n64-128-cl+frozen": lambda: make_model(
-            SAC, EquiCnnPolicy, 128, frozen=True, policy_kwargs=dict(paper, channels_last=True)
-        ),
-        "equi-n64-128-cl-shared": lambda: make_model(
-            SAC, EquiCnnPolicy, 128, policy_kwargs=dict(paper, channels_last=True, share_features_extractor=True)
-        ),
-        "e2cnn-n64-128": lambda: make_model(
-            SAC, EquiCnnPolicy, 128, policy_kwargs=dict(paper, features_extractor_class=E2cnnExtractor)
-        ),
-        "sb3-cnn-64": lambda: make_model(SAC, "CnnPolicy", 64, policy_kwargs=sb3_cnn),
-        "equi-cpu-64": lambda: make_model(SAC, EquiCnnPolicy, 64, policy_kwargs=CPU_PRESET_POLICY_KWARGS["cpu"]),
-        "equi-cpu-64-cl": lambda: make_model(
-            SAC, EquiCnnPolicy, 64, policy_kwargs=dict(CPU_PRESET_POLICY_KWARGS["cpu"], channels_last=True)
-        ),
-        "equi-fast-64": lambda: make_model(SAC, EquiCnnPolicy, 64, policy_kwargs=CPU_PRESET_POLICY_KWARGS["fast"]),
-        "equi-fast-128": lambda: make_model(SAC, EquiCnnPolicy, 128, policy_kwargs=CPU_PRESET_POLICY_KWARGS["fast"]),
+    cpu, fast = CPU_PRESET_POLICY_KWARGS["cpu"], CPU_PRESET_POLICY_KWARGS["fast"]
+    e2cnn = dict(paper, features_extractor_class=E2cnnExtractor, channels_last=False)
+
+    def equi(side: int, algo: type[SAC] = SAC, **policy_kwargs: Any) -> Callable[[], SAC]:
+        extra = dict(distill="none") if algo is not SAC else {}
+        return lambda: make_model(algo, EquiCnnPolicy, side, policy_kwargs=policy_kwargs, **extra)
+
+    factories = {
+        "sb3-cnn-128": lambda: make_model(SAC, "CnnPolicy", 128, policy_kwargs=dict(normalize_images=False)),
+        "equi-n64-128": equi(128, **paper),
+        "equi-n64-128-nocl": equi(128, **paper, channels_last=False),
+        "equi-n64-128-shared": equi(128, **paper, share_features_extractor=True),
+        "e2cnn-n64-128": equi(128, **e2cnn),
+        "e2cnn-n64-128-cl": equi(128, **dict(e2cnn, channels_last=True)),
+        "sb3-cnn-64": lambda: make_model(SAC, "CnnPolicy", 64, policy_kwargs=dict(normalize_images=False)),
+        "equi-cpu-64": equi(64, **cpu),
+        "equi-cpu-64-nocl": equi(64, **cpu, channels_last=False),
+        "equi-fast-64": equi(64, **fast),
+        "equi-fast-128": equi(128, **fast),
     }
     try:
         from sb3_symvd import SymVDSAC
-
-        factories["symvdsac-cpu-64"] = lambda: make_model(
-            SymVDSAC, "EquiCnnPolicy", 64, policy_kwargs=CPU_PRESET_POLICY_KWARGS["cpu"], distill="none"
-        )
     except ImportError:
-        pass
+        return factories
+    factories.update(
+        {
+            "symvdsac-n64-128": equi(128, SymVDSAC, **paper),
+            "symvdsac-e2cnn-n64-128": equi(128, SymVDSAC, **e2cnn),
+            "symvdsac-cpu-64": equi(64, SymVDSAC, **cpu),
+            "symvdsac-fast-64": equi(64, SymVDSAC, **fast),
+        }
+    )
     return factories
+
+
+#: e2cnn runs the same convolutions as the plain-torch build of the same fields (the FLOP counter cannot trace it).
+FLOP_TWINS = {
+    "e2cnn-n64-128": "equi-n64-128",
+    "e2cnn-n64-128-cl": "equi-n64-128",
+    "symvdsac-e2cnn-n64-128": "symvdsac-n64-128",
+}
 
 
 # --------------------------------------------------------------------------------------------------- measurements
@@ -201,10 +188,11 @@ def matmul_gflops(size: int = 2048, reps: int = 5) -> float:
     return 2 * size**3 / min(times) / 1e9
 
 
-def update_seconds(model: SAC) -> float:
-    start = time.perf_counter()
+def update_seconds(model: SAC) -> tuple[float, float]:
+    """Wall-clock and process CPU seconds of one update (CPU time is the robust one on a loaded machine)."""
+    start, start_cpu = time.perf_counter(), time.process_time()
     model.train(gradient_steps=1, batch_size=BATCH)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - start_cpu
 
 
 def update_flops(model: SAC) -> float:
@@ -236,13 +224,13 @@ def n_params(model: SAC) -> int:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--reps", type=int, default=5, help="timed updates per variant (interleaved rounds)")
+    parser.add_argument("--reps", type=int, default=3, help="timed updates per variant (interleaved rounds)")
     parser.add_argument("--only", nargs="*", help="variant names to run (default: all)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument(
         "--malloc-compare",
         nargs="*",
-        default=["equi-n64-128-cl", "equi-cpu-64-cl"],
+        default=["equi-n64-128", "equi-cpu-64"],
         help="also time these with the glibc allocator defaults (the rest runs with the tuned allocator)",
     )
     args = parser.parse_args()
@@ -265,7 +253,7 @@ def main() -> None:
             print(f"skipped {name}: train() failed: {type(error).__name__}: {error}")
             runs = [run for run in runs if run[0] != name]
     peaks = [matmul_gflops()]
-    times: dict[tuple[str, bool], list[float]] = {run: [] for run in runs}
+    times: dict[tuple[str, bool], list[tuple[float, float]]] = {run: [] for run in runs}
     for _ in range(args.reps):
         for name, tuned in runs:
             set_allocator(tuned)
@@ -283,16 +271,17 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|")
     flops = {name: update_flops(model) / 1e9 for name, model in models.items()}
-    for name in flops:  # e2cnn runs the same convolutions as the plain-torch build of the same fields
-        twin = name.replace("e2cnn-", "equi-")
-        if np.isnan(flops[name]) and twin in flops:
+    for name, twin in FLOP_TWINS.items():
+        if name in flops and np.isnan(flops[name]) and twin in flops:
             flops[name] = flops[twin]
     for name, tuned in runs:
         model = models[name]
-        med, best = statistics.median(times[(name, tuned)]), min(times[(name, tuned)])
+        walls, cpus = zip(*times[(name, tuned)])
+        med, best, cpu = statistics.median(walls), min(walls), statistics.median(cpus)
         latency = predict_ms(model) if tuned else float("nan")
         print(
             f"| {name} | {'tuned' if tuned else 'glibc default'} | {1e3 * med:.0f} | {1e3 * best:.0f} | "
+            f"{1e3 * cpu:.0f} | "
             f"{n_params(model):,} | {flops[name]:.1f} | {flops[name] / med:.0f} | "
             f"{100 * flops[name] / med / peak:.0f}% | {latency:.2f} |"
         )

@@ -95,8 +95,14 @@ def random_obs(batch: int = 4, side: int = SIDE) -> th.Tensor:
 
 @pytest.mark.parametrize(
     "policy_kwargs, side",
-    [(TINY, 32), (dict(n_hidden=8, encoder="reference"), 32), (CPU_PRESET_POLICY_KWARGS["cpu"], 64)],
-    ids=["strided32", "reference32", "cpu-preset64"],
+    [
+        (TINY, 32),
+        (dict(TINY, channels_last=False), 32),
+        (dict(n_hidden=8, encoder="reference"), 32),
+        (CPU_PRESET_POLICY_KWARGS["cpu"], 64),
+        (CPU_PRESET_POLICY_KWARGS["fast"], 64),
+    ],
+    ids=["strided32", "strided32-nchw", "reference32", "cpu-preset64", "fast-preset64"],
 )
 def test_random_weights_are_equivariant(policy_kwargs, side):
     policy = EquiCnnPolicy(

@@ -110,11 +110,12 @@ class EquiCnnExtractor(BaseFeaturesExtractor):
     :param observation_space: a ``Box`` of shape ``(C, S, S)`` (channels first, square).
     :param n_hidden: ``n``, regular fields of the last layer.
     :param encoder: ``"reference"`` (stride 1 + max-pool) or ``"strided"`` (NatureCNN budget).
-    :param channels_last: run the convolutions in channels-last memory format.
+    :param channels_last: run the convolutions in channels-last memory format (1.6-1.7x faster SAC updates on a
+        2-core CPU, see ``benchmarks/bench_sac_update.py``).
     """
 
     def __init__(
-        self, observation_space: spaces.Box, n_hidden: int = 64, encoder: str = "reference", channels_last: bool = False
+        self, observation_space: spaces.Box, n_hidden: int = 64, encoder: str = "reference", channels_last: bool = True
     ):
         channels, side = check_image_space(observation_space)
         spec = encoder_spec(encoder, side, n_hidden)
@@ -305,7 +306,7 @@ class EquiCnnPolicy(SACPolicy):
     :param encoder: ``"reference"`` or ``"strided"`` (see :func:`encoder_spec`).
     :param image_size: if given, the image side the encoder is built for; must match the observation space.
     :param action_layout: the action layout (default ``[p, dx, dy, dz, dtheta]``).
-    :param channels_last: convolutions in channels-last memory format.
+    :param channels_last: convolutions in channels-last memory format (default; faster on CPU).
     :param net_arch: hidden widths in regular fields, ``dict(pi=[...], qf=[...])`` or one list for both;
         default ``dict(pi=[], qf=[n_hidden])`` (the reference: 1x1 heads; the critic merges the action into
         ``n_hidden`` fields, group-pools, and maps to Q).
@@ -322,7 +323,7 @@ class EquiCnnPolicy(SACPolicy):
         encoder: str = "reference",
         image_size: int | None = None,
         action_layout: ActionLayout = BULLETARM_LAYOUT,
-        channels_last: bool = False,
+        channels_last: bool = True,
         net_arch: list[int] | dict[str, list[int]] | None = None,
         features_extractor_class: type[BaseFeaturesExtractor] = EquiCnnExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
