@@ -266,10 +266,10 @@ def main() -> None:
         f"matmul peak (2048^2 fp32, median of rounds) {peak:.0f} GFLOP/s\n"
     )
     print(
-        "| variant | allocator | ms/update (median) | min | params | GFLOP/update | GFLOP/s | % of matmul peak "
-        "| predict ms (1 obs, eval) |"
+        "| variant | allocator | ms/update (median) | min | CPU ms/update | params | GFLOP/update | GFLOP/s "
+        "| % of matmul peak | predict ms (1 obs, eval) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     flops = {name: update_flops(model) / 1e9 for name, model in models.items()}
     for name, twin in FLOP_TWINS.items():
         if name in flops and np.isnan(flops[name]) and twin in flops:
