@@ -6,7 +6,8 @@ with ``p.resetBasePositionAndOrientation``. Local frames (metres):
 * **drawer** (:func:`load_drawer`): origin at the centre of the cabinet's footprint on the floor; the tray slides out
   along local **+x** on a prismatic joint (:data:`DRAWER_JOINT`, ``[0, DRAWER_TRAVEL]``), and its grip bar (along
   local y, :data:`HANDLE_HEIGHT` above the floor) faces +x. Cabinet 21 x 23 x 11 cm (x, y, z), tray 20 x 21 x 8.5 cm.
-  The cabinet is a fixed base; the tray (0.3 kg) is free to slide apart from a small joint damping.
+  The cabinet is a fixed base; the tray (0.3 kg) slides against a joint damping of 5 N s/m (it stops ~0.1 s after
+  a pull instead of gliding on).
 * **bowl** (:func:`load_bowl`): one dynamic rigid body (0.1 kg) made of a base disc and a ring of 16 slanted wall
   plates (all convex, so it can tip over and be pushed), 17 cm across at the rim, 7 cm tall; body frame at its
   centre of mass, :data:`BOWL_COM_HEIGHT` above the centre of its base.
@@ -125,7 +126,7 @@ def drawer_urdf() -> str:
     <parent link="cabinet"/><child link="tray"/>
     <origin xyz="0 0 {t:.4f}"/><axis xyz="1 0 0"/>
     <limit lower="0" upper="{DRAWER_TRAVEL}" effort="100" velocity="1"/>
-    <dynamics damping="0.5" friction="0"/>
+    <dynamics damping="5.0" friction="0"/>
   </joint>
 </robot>
 """

@@ -61,8 +61,9 @@ class DrawerOpeningEnv(ManipulationEnv):
         along = float(rel[:2] @ axis[:2])
         lateral = abs(float(rel[0] * axis[1] - rel[1] * axis[0]))
         aligned = abs(yaw - self.gripper_yaw) < YAW_TOLERANCE
-        if aligned and -0.015 < along < 0.025 and lateral < 0.03 and abs(rel[2]) < 0.015:
-            return self.move_action(hook + 0.05 * axis, yaw, opening=0.0, yaw_period=2 * math.pi)  # hooked: pull
+        # hooked: between the tray front (which may run ahead after a pull) and the bar, at hook height
+        if aligned and -0.035 < along < 0.025 and lateral < 0.03 and abs(rel[2]) < 0.015:
+            return self.move_action(hook + 0.05 * axis, yaw, opening=0.0, yaw_period=2 * math.pi)
         if aligned and np.linalg.norm(rel[:2]) < 0.01:
             return self.move_action(hook, yaw, opening=0.0, yaw_period=2 * math.pi)
         above = hook + np.array([0.0, 0.0, 0.1])
