@@ -19,7 +19,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sb3_symvd  # noqa: F401  (registers the ids)
-from sb3_symvd.envs import ENV_IDS, TASKS, WORKSPACE, WORKSPACE_CENTRE, env_id, make_env, rotate_state
+from sb3_symvd.envs import ENV_IDS, TASKS, WORKSPACE, WORKSPACE_CENTRE, env_id, make_env, rotate_points, rotate_state
 from sb3_symvd.envs.base import STEP_SIZE
 from sb3_symvd.symmetry import C4, DTHETA, DX, DZ, GRIPPER, GroupElement
 
@@ -88,11 +88,11 @@ def test_spaces_reset_and_metadata(task_id):
 
 
 def test_sb3_and_gymnasium_checkers(task_id):
-    env = _make(task_id, obs_size=64)
+    env = _make(task_id, obs_size=64, render_mode="rgb_array")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sb3_check_env(env, warn=False)
-        gym_check_env(env.unwrapped, skip_render_check=True)
+        gym_check_env(env.unwrapped)
     env.close()
 
 
@@ -189,15 +189,24 @@ def test_stepping_with_rotated_actions_lands_in_the_rotated_state(task_id, k):
     rotated.close()
 
 
+def _ks_statistic(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sample Kolmogorov-Smirnov statistic: the largest gap between the empirical CDFs."""
+    grid = np.concatenate([a, b])
+    cdf_a = np.searchsorted(np.sort(a), grid, side="right") / len(a)
+    cdf_b = np.searchsorted(np.sort(b), grid, side="right") / len(b)
+    return float(np.abs(cdf_a - cdf_b).max())
+
+
 def test_initial_distribution_is_c4_invariant(task_id):
     """The eval variant init_rotation=k is exactly the turned scene, and the scene angles fill the four quadrants
     evenly (chi-square), so the initial distribution is invariant under quarter turns about the centre."""
     env = _make(task_id, obs_size=16).unwrapped
     turned = _make(task_id, obs_size=16, init_rotation=1).unwrapped
-    quadrants = np.zeros(4)
+    quadrants, positions = np.zeros(4), []
     for seed in range(120):
         env.reset(seed=seed)
         quadrants[int((env.scene_angle() % (2 * math.pi)) // (math.pi / 2)) % 4] += 1
+        positions.append(env.scene_state()["object_pos"])
         if seed < 5:
             turned.reset(seed=seed)
             expected, actual = rotate_state(env.scene_state(), 1), turned.scene_state()
@@ -206,6 +215,12 @@ def test_initial_distribution_is_c4_invariant(task_id):
             np.testing.assert_allclose(actual["gripper_pos"], expected["gripper_pos"], atol=2e-3)
     chi2 = float(((quadrants - 30) ** 2 / 30).sum())
     assert chi2 < 16.3, f"scene angles per quadrant {quadrants} (chi2={chi2:.1f}, p < 0.001)"
+    # every object's x coordinate is distributed like its turned x (two-sample Kolmogorov-Smirnov, p > 0.001)
+    positions = np.stack(positions)  # (seeds, n_objects, 3)
+    for obj in range(positions.shape[1]):
+        x, x_turned = positions[:, obj, 0], rotate_points(positions[:, obj], 1)[:, 0]
+        statistic = _ks_statistic(x, x_turned)
+        assert statistic < 1.95 * math.sqrt(2 / len(x)), f"object {obj}: KS statistic {statistic:.3f}"
     env.close()
     turned.close()
 
