@@ -12,12 +12,12 @@ from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
-from sb3_symvd.common.buffers import TeacherReplayBuffer, TeacherReplayBufferSamples
+from sb3_symvd.common.buffers import TeacherReplayBufferSamples
 from sb3_symvd.drqfd.augment import random_rotation, random_shift
 from sb3_symvd.drqfd.policies import DrQCnnPolicy
 from sb3_symvd.symvd_sac.symvd_sac import distillation_loss
 from sb3_symvd.teachers.base import Teacher
-from sb3_symvd.teachers.demos import DemonstrationPrefillMixin
+from sb3_symvd.teachers.demos import DemonstrationPrefillMixin, image_buffer_defaults
 
 
 class DrQfD(DemonstrationPrefillMixin, SAC):
@@ -36,7 +36,7 @@ class DrQfD(DemonstrationPrefillMixin, SAC):
     :param image_pad: random-shift padding in pixels (0 = no shift).
     :param so2_augmentation: also apply the random rotation (RAD-DrQ with SO(2) augmentation).
     :param so2_angles: number of angles the rotation draws from.
-    The other parameters are SAC's (defaults sized for images: a 50k float16 buffer storing each frame once).
+    The other parameters are SAC's, with the image defaults of ``image_buffer_defaults``.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**SAC.policy_aliases, "DrQCnnPolicy": DrQCnnPolicy}
@@ -51,26 +51,12 @@ class DrQfD(DemonstrationPrefillMixin, SAC):
         image_pad: int = 4,
         so2_augmentation: bool = False,
         so2_angles: int = 16,
-        buffer_size: int = 50_000,
-        learning_starts: int = 0,
-        optimize_memory_usage: bool = True,
-        replay_buffer_class: type[TeacherReplayBuffer] = TeacherReplayBuffer,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ):
         self.demo_teacher, self.n_demo_episodes = demo_teacher, n_demo_episodes
         self.bc_coef, self.image_pad = bc_coef, image_pad
         self.so2_augmentation, self.so2_angles = so2_augmentation, so2_angles
-        super().__init__(
-            policy,
-            env,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            optimize_memory_usage=optimize_memory_usage,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs={"obs_storage": "float16", **(replay_buffer_kwargs or {})},
-            **kwargs,
-        )
+        super().__init__(policy, env, **image_buffer_defaults(kwargs))
 
     def augment(self, data: TeacherReplayBufferSamples) -> TeacherReplayBufferSamples:
         """The batch with rotated (optional) and independently shifted observations and next observations."""

@@ -14,11 +14,10 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3.policies import CnnPolicy
 from torch.nn import functional as F
 
-from sb3_symvd.common.buffers import TeacherReplayBuffer
 from sb3_symvd.drqfd.policies import DrQEncoder
 from sb3_symvd.symvd_sac.symvd_sac import distillation_loss
 from sb3_symvd.teachers.base import Teacher
-from sb3_symvd.teachers.demos import DemonstrationPrefillMixin
+from sb3_symvd.teachers.demos import DemonstrationPrefillMixin, image_buffer_defaults
 
 
 class TD3BCCnnPolicy(CnnPolicy):
@@ -41,7 +40,7 @@ class TD3BC(DemonstrationPrefillMixin, TD3):
     :param n_demo_episodes: demonstration episodes stored before learning (paper: 500+).
     :param alpha: TD3+BC's ``alpha``.
     :param exploration_std: std of the Gaussian exploration noise when no ``action_noise`` is given.
-    The other parameters are TD3's.
+    The other parameters are TD3's, with the image defaults of ``image_buffer_defaults``.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**TD3.policy_aliases, "DrQCnnPolicy": TD3BCCnnPolicy}
@@ -55,26 +54,11 @@ class TD3BC(DemonstrationPrefillMixin, TD3):
         alpha: float = 2.5,
         exploration_std: float = 0.1,
         action_noise: ActionNoise | None = None,
-        buffer_size: int = 50_000,
-        learning_starts: int = 0,
-        optimize_memory_usage: bool = True,
-        replay_buffer_class: type[TeacherReplayBuffer] = TeacherReplayBuffer,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ):
         self.demo_teacher, self.n_demo_episodes, self.alpha = demo_teacher, n_demo_episodes, alpha
         self.exploration_std = exploration_std
-        super().__init__(
-            policy,
-            env,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            optimize_memory_usage=optimize_memory_usage,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs={"obs_storage": "float16", **(replay_buffer_kwargs or {})},
-            action_noise=action_noise,
-            **kwargs,
-        )
+        super().__init__(policy, env, action_noise=action_noise, **image_buffer_defaults(kwargs))
 
     def _setup_model(self) -> None:
         super()._setup_model()

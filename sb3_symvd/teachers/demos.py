@@ -19,6 +19,14 @@ from sb3_symvd.common.buffers import TeacherReplayBuffer
 from sb3_symvd.teachers.base import Teacher
 
 
+def image_buffer_defaults(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Off-policy keyword arguments with this package's defaults for image teachers filled in: a 50k
+    ``TeacherReplayBuffer`` storing each frame once in float16, learning from the first step (demos are stored)."""
+    buffer_kwargs = {"obs_storage": "float16", **(kwargs.pop("replay_buffer_kwargs", None) or {})}
+    defaults = {"buffer_size": 50_000, "learning_starts": 0, "optimize_memory_usage": True}
+    return {**defaults, "replay_buffer_class": TeacherReplayBuffer, **kwargs, "replay_buffer_kwargs": buffer_kwargs}
+
+
 class DemonstrationPrefillMixin:
     """Mixin (put it before the SB3 algorithm class): ``demo_teacher`` episodes stored before learning.
 
