@@ -1,0 +1,57 @@
+"""``python -m sb3_symvd.demo``: the README's main job, a short real SymVD run that fits a 2-core CPU.
+
+Trains the SymVD student (``EquiCnnPolicy``, symmetric distillation, PD lambda) on block reaching with the CPU preset
+of :mod:`sb3_symvd.experiments.configs`, distilling an imperfect, symmetry-breaking planner teacher (average reward
+~0.4); prints every evaluation (reward, lambda) and writes the learning curve, with the teacher's measured reward as a
+dashed line, to ``<out>/learning_curve.png``. The same run is one cell of
+``python -m sb3_symvd.experiments run --configs symvd``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from sb3_symvd.experiments.configs import TASKS, get_preset
+from sb3_symvd.experiments.plan import collect, plan_runs
+from sb3_symvd.experiments.plotting import plot_curves
+from sb3_symvd.experiments.runs import run_one
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m sb3_symvd.demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="block_reaching", choices=sorted(TASKS))
+    parser.add_argument("--config", default="symvd", help="a configuration of sb3_symvd.experiments.configs")
+    parser.add_argument("--steps", type=int, default=1000, help="student env steps")
+    parser.add_argument("--demo-episodes", type=int, default=100, help="teacher episodes pre-filled (paper: 100)")
+    parser.add_argument("--eval-freq", type=int, default=250, help="env steps between evaluations")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="runs/demo", help="output folder")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    preset = get_preset("cpu")
+    preset = preset.with_overrides(
+        {
+            "total_timesteps": args.steps,
+            "eval_freq": args.eval_freq,
+            "algo_kwargs.n_demo_episodes": args.demo_episodes,
+        }
+    )
+    (spec,) = plan_runs("demo", [args.task], [args.seed], preset, args.out, configs=[args.config])
+    print(f"Training {args.config} on {args.task} for {args.steps} steps (CPU preset, {spec.run_dir}) ...", flush=True)
+    summary = run_one(spec)
+    frame = collect([spec])
+    print(f"teacher average reward over {args.demo_episodes} demonstration episodes: {summary['teacher_reward']:.3f}")
+    print(f"{'step':>6}  {'eval reward':>11}  {'lambda':>7}  {'train s':>8}")
+    for row in frame.to_dict("records"):
+        print(f"{row['step']:>6}  {row['eval_reward']:>11.3f}  {row['lambda']:>7.3f}  {row['wall_clock']:>8.1f}")
+    png = plot_curves(frame, Path(args.out) / "learning_curve.png", title=f"{args.config} on {args.task}")
+    print(f"learning curve: {png}  (total wall-clock {summary['total_wall_clock']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
