@@ -182,7 +182,7 @@ class ManipulationEnv(gym.Env):
         pb.setTimeStep(1.0 / 240.0, physicsClientId=self.client)
         pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         self.floor = pb.loadURDF("plane.urdf", physicsClientId=self.client)
-        self.robot = PandaRobot(self.client)
+        self.robot = PandaRobot(self.client, kinematic_client=self.camera.client)
         self.objects: list[int] = []
         self._active: list[int] = []
         self._markers: list[tuple[int, int]] = []
@@ -461,7 +461,6 @@ class ManipulationEnv(gym.Env):
     def close(self) -> None:
         if pb.isConnected(self.client):
             pb.disconnect(self.client)
-        self.robot.close()
         self.camera.close()
 
     # ===================================================================================== teacher methods

@@ -13,8 +13,11 @@ force-limited position motors; grasps hold by contact friction (no grasp constra
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+import tempfile
+from xml.etree import ElementTree
 
 import numpy as np
 import pybullet as pb
@@ -35,12 +38,13 @@ class PandaRobot:
     exact closer to the near edge of the workspace).
 
     :param client: pybullet physics client id.
+    :param kinematic_client: a client for the IK copy of the arm (it holds no geometry).
     :param finger_force: force limit of each finger motor (N).
     :param arm_force: force limit of each arm motor (N m): a stiff position-controlled arm, so that the TCP lands
         on its target within ~1 mm whatever the arm's configuration (which C4-rotated scenes rely on).
     """
 
-    def __init__(self, client: int, finger_force: float = 40.0, arm_force: float = 1000.0):
+    def __init__(self, client: int, kinematic_client: int, finger_force: float = 40.0, arm_force: float = 1000.0):
         self.client = client
         self.finger_force = finger_force
         self.arm_force = arm_force
@@ -48,8 +52,12 @@ class PandaRobot:
         self.body = pb.loadURDF(
             path, BASE_POSITION, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client
         )
-        self._kin_client = pb.connect(pb.DIRECT)
-        self._kin_body = pb.loadURDF(path, BASE_POSITION, useFixedBase=True, physicsClientId=self._kin_client)
+        # IK runs on a geometry-free copy of the arm (no visual or collision shapes: invisible to any camera, ~no
+        # memory) in another client, e.g. the heightmap's render-only client.
+        self._kin_client = kinematic_client
+        self._kin_body = pb.loadURDF(
+            _kinematic_urdf(path), BASE_POSITION, useFixedBase=True, physicsClientId=self._kin_client
+        )
         infos = [pb.getJointInfo(self.body, j, physicsClientId=client) for j in ARM_JOINTS]
         self._lower = [i[8] for i in infos] + [0.0, 0.0]
         self._upper = [i[9] for i in infos] + [0.04, 0.04]
@@ -196,6 +204,21 @@ class PandaRobot:
 
         return horizontal(left) and horizontal(right)
 
-    def close(self) -> None:
-        if pb.isConnected(self._kin_client):
-            pb.disconnect(self._kin_client)
+
+def _kinematic_urdf(path: str) -> str:
+    """The URDF at ``path`` without visual and collision elements (links, inertias and joints only), cached in the
+    temporary directory."""
+    folder = os.path.join(tempfile.gettempdir(), "sb3_symvd_assets")
+    os.makedirs(folder, exist_ok=True)
+    with open(path, "rb") as file:
+        source = file.read()
+    target = os.path.join(folder, f"kinematic_{hashlib.sha1(source).hexdigest()[:12]}.urdf")
+    if not os.path.exists(target):
+        root = ElementTree.fromstring(source)
+        for link in root.iter("link"):
+            for child in [c for c in link if c.tag in ("visual", "collision")]:
+                link.remove(child)
+        partial = f"{target}.{os.getpid()}"
+        ElementTree.ElementTree(root).write(partial)
+        os.replace(partial, target)  # atomic: concurrent workers never read a half-written file
+    return target
