@@ -265,6 +265,25 @@ def test_planner_succeeds_95_of_100(task_id):
     assert successes >= 95, f"planner succeeded in {successes}/100 episodes"
 
 
+def test_planner_is_reactive(task_id):
+    """The expert reads the current state only: it still succeeds when 30% of the executed actions are random
+    (teachers are queried on states the student's own actions led to)."""
+    env = _make(task_id, obs_size=16)
+    rng = np.random.default_rng(0)
+    successes = 0
+    for seed in range(10):
+        env.reset(seed=seed)
+        terminated = truncated = False
+        while not (terminated or truncated):
+            action = env.unwrapped.planner_action()
+            if rng.random() < 0.3:
+                action = rng.uniform(-1, 1, 5).astype(np.float32)
+            _, _, terminated, truncated, info = env.step(action)
+        successes += info["is_success"]
+    assert successes >= 6, f"{successes}/10 successes with 30% random actions"
+    env.close()
+
+
 def test_planner_action_is_in_the_action_space(task_id):
     env = _make(task_id, obs_size=16)
     env.reset(seed=0)

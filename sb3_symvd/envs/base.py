@@ -475,7 +475,8 @@ class ManipulationEnv(gym.Env):
     # ========================================================================================== symmetry
     def rotate_scene(self, quarter_turns: int) -> None:
         """Turn the current physical scene by ``quarter_turns * 90`` degrees about the workspace centre: object poses
-        and velocities, the gripper pose (its yaw taken modulo pi), and the task state."""
+        and velocities, the gripper pose (its yaw taken modulo pi, finger opening kept), and the task state. The arm
+        is re-solved for the turned TCP pose at rest (its joint velocities, small after an action, are not kept)."""
         k = int(quarter_turns) % 4
         if k == 0:
             return
