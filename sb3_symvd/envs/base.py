@@ -1,8 +1,9 @@
 """The common core of the seven closed-loop manipulation tasks: :class:`ManipulationEnv`.
 
 Scene and robot
-    A Franka Panda (``pybullet_data``) at the world origin over a floor at z = 0, driven in end-effector space
-    (see :mod:`sb3_symvd.envs.robot`). Workspace ``WORKSPACE = [[0.25, 0.65], [-0.2, 0.2], [0.01, 0.25]]`` (x, y, z
+    A Franka Panda (``pybullet_data``; base 5 cm behind the world origin) over a floor at z = 0, driven in
+    end-effector space (see :mod:`sb3_symvd.envs.robot`; objects move only through finger contacts, no grasp
+    constraint). Workspace ``WORKSPACE = [[0.25, 0.65], [-0.2, 0.2], [0.01, 0.25]]`` (x, y, z
     in metres; the TCP is clipped to it); its centre ``WORKSPACE_CENTRE = (0.45, 0)`` is the centre of every C4
     rotation. Each episode starts with the gripper at the centre, z 0.2, yaw 0, open. Physics at 240 Hz,
     ``n_substeps`` (20) sub-steps per action; the arm's joint targets follow a smoothstep ramp over the first 15.
@@ -53,7 +54,8 @@ Writing a task (subclass API)
     * ``_reset_scene(rng)`` - every reset: place the bodies (``place_body``, ``sample_positions``) using only
       ``rng`` (a ``np.random.Generator``) so that the scene is seeded; the distribution must be invariant under
       quarter turns about ``WORKSPACE_CENTRE`` (sample in a centred square and uniform yaws).
-    * ``_is_success() -> bool`` and ``_planner_action() -> np.ndarray (5,)`` (use :meth:`move_action`).
+    * ``_is_success() -> bool`` and ``_planner_action() -> np.ndarray (5,)`` (build it from :meth:`move_action`,
+      :meth:`reached`, :meth:`sweep_action`; it must be a function of the current state only).
     * optionally ``_task_points() -> dict[str, np.ndarray]`` (task-specific world points such as a goal, shape
       ``(..., 3)``; they are part of ``scene_state`` and rotate with the scene), ``_rotate_task_state(k)`` (rotate
       those points in place), ``scene_angle()``, ``_sim_valid()``.
