@@ -244,6 +244,21 @@ def test_drawer_expert_from_a_half_open_drawer_and_a_low_gripper():
     env.close()
 
 
+@pytest.mark.parametrize("task", ["BlockStacking", "BlockInBowl", "DrawerOpening", "ObjectPicking"])
+def test_expert_takes_over_after_random_actions(task):
+    """The experts are reactive (no phase memory): after 5 random actions they still finish the task."""
+    env = gym.make(f"symvd/{task}-v0", obs_size=16).unwrapped
+    successes = 0
+    for seed in range(10):
+        env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        for _ in range(5):
+            env.step(rng.uniform(-1.0, 1.0, 5).astype(np.float32))
+        successes += not env._needs_reset and _run_planner(env)
+    assert successes >= 8, f"{task}: {successes}/10"
+    env.close()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["BlockStacking", "BlockInBowl", "DrawerOpening", "ObjectPicking"])
 def test_planner_100_episodes(task):

@@ -52,6 +52,10 @@ BOWL_HEIGHT = 0.07
 BOWL_MASS = 0.1
 BOWL_COM_HEIGHT = 0.025
 
+#: Rolling friction of the compound bodies (Bullet combines it with the floor's friction 1): a sphere or dumbbell
+#: knocked to 0.5 m/s rolls ~5 cm and stops (with none it rolls on at ~0.2 m/s for seconds, out of the workspace).
+ROLLING_FRICTION = 0.003
+
 _WALL = 0.01
 _DRAWER_COLOUR = "0.55 0.38 0.22 1"
 _TRAY_COLOUR = "0.75 0.6 0.4 1"
@@ -205,7 +209,8 @@ def _compound_urdf(
 
     ``parts`` and ``com`` are given in a frame with the origin on the floor; the link frame of the URDF is moved to
     the centre of mass ``com`` (pybullet's base pose is the inertial frame's pose, so this keeps the two the same).
-    ``inertia`` is a diagonal moment (kg m^2) used on all three axes.
+    ``inertia`` is a diagonal moment (kg m^2) used on all three axes. Contacts: friction 1, and
+    :data:`ROLLING_FRICTION` so that round objects do not roll forever once knocked.
     """
     colour = " ".join(f"{v:.3f}" for v in rgba)
     elements = []
@@ -217,7 +222,8 @@ def _compound_urdf(
         elements.append(f"<collision>{origin}{geometry}</collision>")
     return (
         f'<?xml version="1.0"?><robot name="{name}"><link name="base">'
-        f'<contact><lateral_friction value="1.0"/><spinning_friction value="0.001"/></contact>'
+        f'<contact><lateral_friction value="1.0"/><spinning_friction value="0.001"/>'
+        f'<rolling_friction value="{ROLLING_FRICTION}"/></contact>'
         f'<inertial><mass value="{mass}"/>'
         f'<inertia ixx="{inertia}" ixy="0" ixz="0" iyy="{inertia}" iyz="0" izz="{inertia}"/></inertial>'
         f"{''.join(elements)}</link></robot>"
