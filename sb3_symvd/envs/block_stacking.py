@@ -28,9 +28,10 @@ class BlockStackingEnv(ManipulationEnv):
     Success: the gripper has let go of a cube that rests on the other one - touching it, centres within 2.5 cm in
     the plane, at least 4 cm higher - and has settled (speed below 0.05 m/s).
 
-    Expert: grasp cube 0 from 10 cm above (jaw aligned with its faces), lift, carry it 10 cm above cube 1, lower it
-    until it almost touches, open. Placement is object-centred (the held cube, not the TCP, is steered onto the
-    target) so that a cube held off-centre still lands square.
+    Expert: grasp cube 0 from 10 cm above (jaw aligned with its faces), lift it until its bottom is 5 cm above
+    cube 1's top, carry it over cube 1, lower it until it almost touches (3 mm), open, back off upward. Placement is
+    object-centred (the held cube, not the TCP, is steered onto the target) so that a cube held off-centre still
+    lands square.
     """
 
     task_name = "block_stacking"

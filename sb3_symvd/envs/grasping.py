@@ -1,4 +1,6 @@
-"""Reactive top-down grasping for the experts of block stacking, block in bowl and object picking.
+"""Shared pieces of the pick-and-place tasks (block stacking, block in bowl, object picking; drawer opening uses the
+yaw and scene helpers): reactive top-down grasping and carrying for the experts, and two scene helpers
+(:func:`forget_contacts`, :func:`object_speed`).
 
 The expert reads the privileged state at every step and decides from it alone (no phase memory), so it is valid
 from any state a learner or an imperfect teacher leaves behind:
