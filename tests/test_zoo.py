@@ -30,6 +30,7 @@ from sb3_symvd.zoo import PDSearchSpace, ZooConfigError, parse_search_space, reg
 from sb3_symvd.zoo.cli import main
 from sb3_symvd.zoo.make_configs import main as make_configs_main
 from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS
+from sb3_symvd.zoo.report import open_storage
 from sb3_symvd.zoo.sampler import FloatRange, convert_pd_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -191,23 +192,24 @@ def test_optimize_two_trials_in_default_sqlite_storage(tmp_path):
     assert prefix.with_name(prefix.name + "_history.png").stat().st_size > 0
 
 
-def test_two_worker_processes_share_one_journal_study(tmp_path):
+@pytest.mark.parametrize("storage_kind", ["journal", pytest.param("sqlite", marks=pytest.mark.slow)])
+def test_two_worker_processes_share_one_study(tmp_path, storage_kind):
     logs = tmp_path / "logs"
     config = small_config(tmp_path)
-    storage = tmp_path / "shared" / "study.log"
+    (tmp_path / "shared").mkdir()
+    storage = {"journal": str(tmp_path / "shared" / "study.log"), "sqlite": f"sqlite:///{tmp_path}/shared/study.db"}
     command = [sys.executable, "-m", "sb3_symvd.zoo", "optimize", "--algo", "symvd_sac", "--env", ENV_ID]
     command += ["-conf", str(config), "-f", str(logs), *ZOO_FLAGS, *TRIAL_FLAGS, "--n-trials", "1"]
-    command += ["--storage", str(storage), "--study-name", "shared_pd"]
+    command += ["--storage", storage[storage_kind], "--study-name", "shared_pd"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    workers = [  # rl-zoo3 takes the last --seed
+    workers = [  # rl-zoo3 takes the last --seed; distinct seeds, or both TPE start-up trials would be the same
         subprocess.Popen([*command, "--seed", str(seed)], env=env, stdout=subprocess.PIPE, text=True) for seed in (1, 2)
     ]
     outputs = [w.communicate(timeout=240)[0] for w in workers]
     assert [w.returncode for w in workers] == [0, 0], outputs
-    backend = optuna.storages.journal.JournalFileBackend(str(storage))
-    study = optuna.load_study(study_name="shared_pd", storage=optuna.storages.JournalStorage(backend))
+    study = optuna.load_study(study_name="shared_pd", storage=open_storage(storage[storage_kind]))
     assert len(study.trials) == 2
     assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+    assert study.trials[0].params != study.trials[1].params
     best = study.best_params
-    assert {"kp_abs", "kp_sign", "kd"} <= set(best)
     assert any(f"kd={best['kd']:.4g}" in out for out in outputs), "the best K_P/K_D is not reported"

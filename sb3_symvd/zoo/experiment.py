@@ -13,6 +13,8 @@
 from __future__ import annotations
 
 import copy
+import random
+import time
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +58,26 @@ def check_teacher(spec: Any) -> None:
         parse_teacher_spec(spec)
     except (ValueError, TypeError) as error:
         raise ZooConfigError(f"bad teacher spec {spec!r} in the hyperparameters: {error}") from None
+
+
+def prepare_rdb_storage(storage: str, attempts: int = 5) -> None:
+    """Create the tables of an RDB storage, retrying while another worker creates them at the same moment.
+
+    Workers started together on a fresh database race on the schema (SQLite: ``UNIQUE constraint failed:
+    alembic_version``); the loser retries and finds the tables there. Journal files (``*.log``) need nothing.
+    """
+    if storage.endswith(".log"):
+        return
+    from sqlalchemy.exc import IntegrityError, OperationalError
+
+    for attempt in range(attempts):
+        try:
+            optuna.storages.RDBStorage(storage)
+            return
+        except (IntegrityError, OperationalError):
+            if attempt == attempts - 1:
+                raise
+            time.sleep(0.2 * (attempt + 1) + random.random() * 0.3)
 
 
 #: ``policy_kwargs`` keys whose value is a class; a ``"module.ClassName"`` string there is imported.
@@ -125,6 +147,7 @@ class ZooExperimentManager(ExperimentManager):
         self.storage = self.storage or self.default_storage()
         self.study_name = self.study_name or f"{self.algo}_{self.env_name}"
         print(f"Optuna study {self.study_name!r} in {self.storage}")
+        prepare_rdb_storage(self.storage)
         plots = not self.no_optim_plots
         self.no_optim_plots = True  # rl-zoo3 would open plotly figures; matplotlib images are saved below
         try:
