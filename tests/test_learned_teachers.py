@@ -127,3 +127,14 @@ def test_training_continues_while_below_the_threshold():
 def test_unknown_learned_teacher():
     with pytest.raises(ValueError, match=r"valid: \('drqfd', 'td3bc'\)"):
         train_learned_teacher("bc", ToyReachGraspEnv)
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"channels": 16, "strides": (2, 2, 1, 1)}])
+def test_drq_encoder_presets(kwargs):
+    import gymnasium as gym
+
+    from sb3_symvd.drqfd import DrQEncoder
+
+    encoder = DrQEncoder(gym.spaces.Box(0, 1, (2, 64, 64), np.float32), features_dim=20, **kwargs)
+    features = encoder(th.rand(3, 2, 64, 64))
+    assert features.shape == (3, 20) and features.abs().max() <= 1.0  # LayerNorm + tanh
