@@ -17,7 +17,8 @@ Observation ``Box(0, 1, (2, obs_size, obs_size), float32)``
     Channel 0: an orthographic top-down heightmap centred on the gripper, metric heights in metres above the
     floor (0 = floor), image side ``1.5 x 0.4 m`` = 0.6 m, rows along world +x and columns along world +y (so
     ``torch.rot90(obs, 1, dims=(-2, -1))`` is a +90 degree turn of the scene, matching ``symmetry.C4``). The gripper
-    is painted in as its two finger footprints at the finger-tip height; the arm is not drawn. Channel 1: the
+    is painted in as its two finger footprints at the TCP's height (the pads' centre, 1.1 cm above the finger tips,
+    so that it stays visible at the lowest TCP height of 0.01 m); the arm is not drawn. Channel 1: the
     holding bit (both fingers touch an object with near-horizontal normals) as a constant plane.
 
 Reward, episode end, info
@@ -89,8 +90,6 @@ WORKSPACE_CENTRE = WORKSPACE[:2].mean(axis=1)
 START_Z = 0.2
 #: Largest translation per action (metres).
 STEP_SIZE = 0.05
-#: Finger tips lie this far below the TCP (metres).
-FINGER_TIP_OFFSET = 0.011
 #: Physical yaw limit of the gripper (the IK stays exact within it); yaws are equivalent modulo pi.
 YAW_LIMIT = math.pi / 2 + math.pi / 8
 _PARK_X = 5.0
@@ -539,6 +538,6 @@ class ManipulationEnv(gym.Env):
     def _observation(self) -> np.ndarray:
         tcp, yaw = self.robot.tcp_pose()
         heights = self.camera.render(tcp[:2])
-        paint_gripper(heights, self.camera.offsets, yaw, self.robot.opening(), max(tcp[2] - FINGER_TIP_OFFSET, 0.0))
+        paint_gripper(heights, self.camera.offsets, yaw, self.robot.opening(), max(tcp[2], 0.0))
         holding = np.full_like(heights, float(self.is_holding()))
         return np.clip(np.stack([heights, holding]), 0.0, 1.0)

@@ -106,7 +106,7 @@ def paint_gripper(
     offsets: np.ndarray,
     yaw: float,
     opening: float,
-    tip_z: float,
+    height: float,
     finger_size: tuple[float, float] = (0.02, 0.015),
 ) -> None:
     """Paint the two finger footprints of a parallel gripper centred in the image (in place, max with the scene).
@@ -115,7 +115,7 @@ def paint_gripper(
     :param offsets: ``(H, W, 2)`` world offsets of the pixel centres from the gripper (``HeightmapCamera.offsets``).
     :param yaw: gripper yaw; the fingers close along ``(-sin yaw, cos yaw)`` (world +y at yaw 0).
     :param opening: distance between the finger pads in metres.
-    :param tip_z: height of the finger tips above the floor; painted as the fingers' value.
+    :param height: the value painted for the fingers (the env uses the TCP's height above the floor).
     :param finger_size: (length along the jaw, thickness across it) of one finger in metres.
     """
     half_len, thick = finger_size[0] / 2, finger_size[1]
@@ -131,7 +131,7 @@ def paint_gripper(
     across = np.abs(-local[..., 0] * s + local[..., 1] * c)  # along the closing direction
     mask = (np.abs(along) <= half_len) & (across >= inner) & (across <= inner + thick)
     view = heights[window, window]
-    view[mask] = np.maximum(view[mask], np.float32(tip_z))
+    view[mask] = np.maximum(view[mask], np.float32(height))
 
 
 def front_view(client: int, size: int = 224, target=(0.35, 0.0, 0.15)) -> np.ndarray:
