@@ -492,7 +492,7 @@ class ManipulationEnv(gym.Env):
                 body, list(new_pos), _quat_multiply(turn, orn), physicsClientId=self.client
             )
             pb.resetBaseVelocity(body, list(lin_r), list(ang_r), physicsClientId=self.client)
-        opening, opening_target = self.robot.opening(), self.robot._opening_target
+        opening, opening_target = self.robot.opening(), self.robot.opening_target
         self._yaw = wrap_angle(self._yaw + k * math.pi / 2, math.pi)
         self.robot.teleport(rotate_points(self.gripper_position, k), self._yaw, opening)
         self.robot.set_gripper(opening_target)

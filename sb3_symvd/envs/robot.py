@@ -137,6 +137,11 @@ class PandaRobot:
         states = pb.getJointStates(self.body, FINGER_JOINTS, physicsClientId=self.client)
         return float(states[0][0] + states[1][0])
 
+    @property
+    def opening_target(self) -> float:
+        """The commanded distance between the finger pads (metres)."""
+        return self._opening_target
+
     def arm_positions(self) -> np.ndarray:
         return np.array([s[0] for s in pb.getJointStates(self.body, ARM_JOINTS, physicsClientId=self.client)])
 
