@@ -39,7 +39,7 @@ def tiny_preset(**overrides):
         "total_timesteps": 40,
         "eval_freq": 20,
         "n_eval_episodes": 2,
-        "env_kwargs": {"size": 16, "max_steps": 6},
+        "env_kwargs": {"size": 32, "max_steps": 6},
         "teacher": {"kind": "imperfect_planner", "epsilon": 0.5},
         "algo_kwargs.n_demo_episodes": 2,
         "algo_kwargs.buffer_size": 500,
@@ -83,12 +83,16 @@ def test_sweep_in_worker_processes_reports_retries_and_resumes(tmp_path):
 
     resumed = sweep(good + flaky, workers=2, log=lambda _: None)
     assert sorted(resumed.skipped) == sorted([good[0].name, flaky[0].name]) and not resumed.completed
+    other_settings = plan_runs("adaptive", [TOY], [0], tiny_preset(total_timesteps=20), tmp_path, configs=["naive"])
+    with pytest.raises(ValueError, match="finished run with other settings"):
+        sweep(other_settings, log=lambda _: None)
+    assert plan_runs("adaptive", [TOY], [0], preset, tmp_path, configs=["naive"])[0].is_done()  # shared run
 
 
 def test_cli_run_serial_writes_csv_figures_and_table(tmp_path, capsys):
     args = ["run", "--experiment", "adaptive", "--tasks", TOY, "--seeds", "1", "--backend", "serial"]
     args += ["--out", str(tmp_path), "--configs", "naive_constant", "--set"]
-    args += ["total_timesteps=20", "eval_freq=20", "n_eval_episodes=1", 'env_kwargs={"size": 16, "max_steps": 4}']
+    args += ["total_timesteps=20", "eval_freq=20", "n_eval_episodes=1", 'env_kwargs={"size": 32, "max_steps": 4}']
     args += ['teacher={"kind": "imperfect_planner", "epsilon": 0.5}', "algo_kwargs.n_demo_episodes=1"]
     args += ["algo_kwargs.batch_size=4"]
     assert main(args) == 0
@@ -99,6 +103,21 @@ def test_cli_run_serial_writes_csv_figures_and_table(tmp_path, capsys):
     assert "1 completed" in capsys.readouterr().out
     spec = json.loads(next(tmp_path.rglob("spec.json")).read_text())
     assert spec["preset"]["total_timesteps"] == 20
+
+
+def test_generalisation_on_the_real_block_reaching_task(tmp_path, capsys):
+    args = ["generalisation", "--tasks", "block_reaching", "--configs", "symvd", "--seeds", "1", "--rotations", "1"]
+    args += ["--backend", "serial", "--out", str(tmp_path), "--set", "total_timesteps=8", "eval_freq=8"]
+    args += ["n_eval_episodes=1", "n_final_eval_episodes=2", 'env_kwargs={"obs_size": 32, "max_episode_steps": 3}']
+    args += ["algo_kwargs.n_demo_episodes=1", "algo_kwargs.batch_size=4"]
+    assert main(args) == 0
+    final = pd.read_csv(tmp_path / "generalisation_final.csv")
+    assert list(final["split"]) == ["seen", "rotated_90deg"] and final["eval_reward"].between(0, 1).all()
+    assert "rotated_90deg" in (tmp_path / "generalisation.md").read_text()
+    assert (tmp_path / "generalisation.png").stat().st_size > 0
+    spec = json.loads(next(tmp_path.rglob("spec.json")).read_text())
+    assert spec["train_env_kwargs"]["init_sector"] == pytest.approx([0.0, np.pi / 2])
+    assert spec["final_eval_env_kwargs"]["rotated_90deg"] == {"init_rotation": 1}
 
 
 def small_results() -> pd.DataFrame:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -28,9 +29,9 @@ from sb3_symvd.experiments.plotting import (
 )
 from sb3_symvd.experiments.sweep import BACKENDS, sweep
 
-#: Default initial-configuration restriction (training) and its rotation by g (evaluation) for ``generalisation``.
-DEFAULT_SEEN_KWARGS: dict[str, Any] = {"init_sector": 0}
-DEFAULT_ROTATED_KWARGS: dict[str, Any] = {"init_sector": 0, "init_rotation": 1}
+#: Default initial-configuration restriction of ``generalisation``: scenes whose first object lies in one quadrant
+#: about the workspace centre (radians, ``sb3_symvd.envs.base``); evaluation adds ``init_rotation=k`` quarter turns.
+DEFAULT_SEEN_KWARGS: dict[str, Any] = {"init_sector": [0.0, math.pi / 2]}
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:
@@ -98,10 +99,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="env kwargs restricting the initial configurations (training and 'seen' evaluation)",
     )
     general.add_argument(
-        "--rotated-kwargs",
-        type=_json_dict,
-        default=DEFAULT_ROTATED_KWARGS,
-        help="env kwargs of the same restriction rotated by g ('rotated' evaluation)",
+        "--rotations",
+        type=int,
+        nargs="+",
+        default=[1, 2, 3],
+        help="quarter turns g of the unseen evaluation splits (env kwarg init_rotation)",
     )
     return parser
 
@@ -152,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
         args,
         "generalisation",
         train_env_kwargs=args.seen_kwargs,
-        final_eval_env_kwargs={"seen": {}, "rotated": {**args.rotated_kwargs}},
+        run_group="generalisation",
+        final_eval_env_kwargs={"seen": {}, **{f"rotated_{90 * k}deg": {"init_rotation": k} for k in args.rotations}},
     )
     final = collect_final_evals(specs)
     if not final.empty:

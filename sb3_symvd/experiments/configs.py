@@ -128,50 +128,61 @@ def cnn_policy_kwargs(n_hidden: int, encoder: str = "reference") -> dict[str, An
     }
 
 
+#: SAC settings of the reference Equi-SAC shared by both presets (initial temperature 0.01, target entropy -5).
+SAC_KWARGS: dict[str, Any] = {
+    "learning_rate": 1e-3,
+    "batch_size": 64,
+    "gamma": 0.99,
+    "tau": 0.01,
+    "train_freq": 1,
+    "gradient_steps": 1,
+    "learning_starts": 0,
+    "ent_coef": "auto_0.01",
+    "target_entropy": -5.0,
+    "n_demo_episodes": 100,
+}
+
+#: Imperfect planner teachers of average reward ~0.4 (episodes of at most 50 steps): the planner with an
+#: orientation-dependent lateral planar bias (``ImperfectTeacher``, ``bias_mode="orientation"``), i.e. a
+#: direction-specific, symmetry-breaking error, the failure mode SymVD targets. Measured with
+#: ``sb3_symvd.teachers.evaluate_teacher`` over 50 seeded episodes (see README); the runs re-measure them on their own
+#: 100 demonstration episodes (``teacher_reward`` in the CSV). Other tasks: calibrate with
+#: ``sb3_symvd.teachers.calibrate`` and pass ``--set teachers.<task>='{...}'``.
+CALIBRATED_TEACHERS: dict[str, dict[str, Any]] = {
+    "block_reaching": {"kind": "imperfect_planner", "bias": [0.0, 1.0], "bias_mode": "orientation", "bias_scale": 2.55},
+    "block_pulling": {"kind": "imperfect_planner", "bias": [0.0, 1.0], "bias_mode": "orientation", "bias_scale": 0.7},
+}
+
+
 def _paper_preset() -> Preset:
-    """The paper's scale (BulletArm / equi_rl defaults): 128x128 images, 5 envs, 10 evaluation episodes."""
+    """The paper's scale (BulletArm / equi_rl defaults): 128x128 images, 5 envs, n = 64 fields, 20k steps."""
     return Preset(
         total_timesteps=20_000,
         n_envs=5,
         n_eval_episodes=10,
         env_kwargs={"obs_size": 128},
-        algo_kwargs={
-            "learning_rate": 1e-3,
-            "batch_size": 64,
-            "buffer_size": 100_000,
-            "gamma": 0.99,
-            "tau": 0.01,
-            "train_freq": 1,
-            "gradient_steps": 1,
-            "learning_starts": 0,
-            "n_demo_episodes": 100,
-        },
+        algo_kwargs={**SAC_KWARGS, "buffer_size": 100_000},
         cnn_policy_kwargs=cnn_policy_kwargs(64),
         equi_policy_kwargs={"n_hidden": 64, "encoder": "reference"},
+        teachers=dict(CALIBRATED_TEACHERS),
         n_final_eval_episodes=100,
     )
 
 
 def _cpu_preset() -> Preset:
-    """A 2-core CPU preset: 64x64 images, small encoders, few steps (see README for what it costs)."""
+    """What a shared 2-core CPU affords (the README's sweep): 64x64 images, the strided (NatureCNN-budget) C4 encoder
+    with n = 32 fields and its plain twin, 50-step episodes, 25 demonstration episodes, 400 env steps with an
+    evaluation every 100 (the paper: 100 demonstrations, 128x128, 10k-20k steps, every 500)."""
     return Preset(
-        total_timesteps=3_000,
+        total_timesteps=400,
         n_envs=1,
+        eval_freq=100,
         n_eval_episodes=10,
-        env_kwargs={"obs_size": 64},
-        algo_kwargs={
-            "learning_rate": 1e-3,
-            "batch_size": 64,
-            "buffer_size": 20_000,
-            "gamma": 0.99,
-            "tau": 0.01,
-            "train_freq": 1,
-            "gradient_steps": 1,
-            "learning_starts": 0,
-            "n_demo_episodes": 100,
-        },
-        cnn_policy_kwargs=cnn_policy_kwargs(CPU_PRESET_POLICY_KWARGS["cpu"]["n_hidden"]),
-        equi_policy_kwargs=dict(CPU_PRESET_POLICY_KWARGS["cpu"]),
+        env_kwargs={"obs_size": 64, "max_episode_steps": 50},
+        algo_kwargs={**SAC_KWARGS, "buffer_size": 20_000, "n_demo_episodes": 25},
+        cnn_policy_kwargs=cnn_policy_kwargs(CPU_PRESET_POLICY_KWARGS["fast"]["n_hidden"], "strided"),
+        equi_policy_kwargs=dict(CPU_PRESET_POLICY_KWARGS["fast"]),
+        teachers=dict(CALIBRATED_TEACHERS),
         n_final_eval_episodes=20,
     )
 

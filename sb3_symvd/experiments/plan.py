@@ -25,19 +25,21 @@ def plan_runs(
     configs: list[str] | None = None,
     train_env_kwargs: dict[str, Any] | None = None,
     final_eval_env_kwargs: dict[str, dict[str, Any]] | None = None,
+    run_group: str = "standard",
 ) -> list[RunSpec]:
     """One :class:`RunSpec` per configuration x task x seed.
 
-    Run folders: ``<out_dir>/<experiment>/runs/<config>/<task>/seed_<k>``.
-
-    ``configs`` defaults to the experiment's configurations (:data:`EXPERIMENTS`).
+    Run folders: ``<out_dir>/runs/<run_group>/<config>/<task>/seed_<k>``. Experiments that share a configuration
+    (``naive`` is in ``distillation`` and ``adaptive``) share its runs; a different training setup (the restricted
+    initial configurations of the generalisation test) needs its own ``run_group``. ``configs`` defaults to the
+    experiment's configurations (:data:`EXPERIMENTS`).
     """
     names = list(configs) if configs else list(get_experiment(experiment))
     for name in names:
         get_configuration(name)  # fail early on a typo
     if not tasks or not seeds:
         raise ValueError(f"need at least one task and one seed, got tasks={tasks} seeds={seeds}")
-    root = Path(out_dir) / experiment / "runs"
+    root = Path(out_dir) / "runs" / run_group
     return [
         RunSpec(
             experiment=experiment,
@@ -49,9 +51,9 @@ def plan_runs(
             train_env_kwargs=dict(train_env_kwargs or {}),
             final_eval_env_kwargs=dict(final_eval_env_kwargs or {}),
         )
-        for config in names
+        for seed in seeds  # seed-major: an interrupted sweep has every configuration for its first seeds
         for task in tasks
-        for seed in seeds
+        for config in names
     ]
 
 

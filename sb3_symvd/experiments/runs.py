@@ -63,10 +63,24 @@ class RunSpec:
         return Path(self.run_dir)
 
     def is_done(self) -> bool:
-        return (self.path / "done.json").is_file()
+        """Whether this run has finished; raises if its folder holds a finished run with other settings."""
+        if not (self.path / "done.json").is_file():
+            return False
+        stored = json.loads((self.path / "spec.json").read_text())
+        if _identity(stored) != _identity(json.loads(json.dumps(self.to_json(), default=str))):
+            raise ValueError(
+                f"{self.path} holds a finished run with other settings than {self.name} asks for (see its spec.json): "
+                "use another --out folder, or delete that run to redo it"
+            )
+        return True
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def _identity(spec_json: dict[str, Any]) -> dict[str, Any]:
+    """What makes two runs the same run: everything but the experiment that asked for it and where it lives."""
+    return {k: v for k, v in spec_json.items() if k not in ("experiment", "run_dir")}
 
 
 def env_id_for(task: str) -> str:
