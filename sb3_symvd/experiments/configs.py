@@ -171,10 +171,10 @@ def _paper_preset() -> Preset:
 
 def _cpu_preset() -> Preset:
     """What a shared 2-core CPU affords (the README's sweep): 64x64 images, the strided (NatureCNN-budget) C4 encoder
-    with n = 32 fields and its plain twin, 50-step episodes, 25 demonstration episodes, 400 env steps with an
+    with n = 32 fields and its plain twin, 50-step episodes, 25 demonstration episodes, 300 env steps with an
     evaluation every 100 (the paper: 100 demonstrations, 128x128, 10k-20k steps, every 500)."""
     return Preset(
-        total_timesteps=400,
+        total_timesteps=300,
         n_envs=1,
         eval_freq=100,
         n_eval_episodes=10,
