@@ -61,7 +61,11 @@ symvd/BlockPulling-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 0.7
+    kind: imperfect_planner
   train_freq: 1
 symvd/BlockPushing-v0:
   batch_size: 64
@@ -123,7 +127,11 @@ symvd/BlockReaching-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 2.55
+    kind: imperfect_planner
   train_freq: 1
 symvd/BlockStacking-v0:
   batch_size: 64

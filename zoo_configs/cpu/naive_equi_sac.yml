@@ -7,7 +7,7 @@ symvd/BlockInBowl-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -17,11 +17,11 @@ symvd/BlockInBowl-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: EquiCnnPolicy
-  policy_kwargs: {encoder: reference, n_hidden: 16}
+  policy_kwargs: {encoder: strided, n_hidden: 32}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -33,7 +33,7 @@ symvd/BlockPulling-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -43,15 +43,19 @@ symvd/BlockPulling-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: EquiCnnPolicy
-  policy_kwargs: {encoder: reference, n_hidden: 16}
+  policy_kwargs: {encoder: strided, n_hidden: 32}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 0.7
+    kind: imperfect_planner
   train_freq: 1
 symvd/BlockPushing-v0:
   batch_size: 64
@@ -59,7 +63,7 @@ symvd/BlockPushing-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -69,11 +73,11 @@ symvd/BlockPushing-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: EquiCnnPolicy
-  policy_kwargs: {encoder: reference, n_hidden: 16}
+  policy_kwargs: {encoder: strided, n_hidden: 32}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -85,7 +89,7 @@ symvd/BlockReaching-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -95,15 +99,19 @@ symvd/BlockReaching-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: EquiCnnPolicy
-  policy_kwargs: {encoder: reference, n_hidden: 16}
+  policy_kwargs: {encoder: strided, n_hidden: 32}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 2.55
+    kind: imperfect_planner
   train_freq: 1
 symvd/BlockStacking-v0:
   batch_size: 64
@@ -111,7 +119,7 @@ symvd/BlockStacking-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -121,11 +129,11 @@ symvd/BlockStacking-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: EquiCnnPolicy
-  policy_kwargs: {encoder: reference, n_hidden: 16}
+  policy_kwargs: {encoder: strided, n_hidden: 32}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -137,7 +145,7 @@ symvd/DrawerOpening-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -147,11 +155,11 @@ symvd/DrawerOpening-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: EquiCnnPolicy
-  policy_kwargs: {encoder: reference, n_hidden: 16}
+  policy_kwargs: {encoder: strided, n_hidden: 32}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -163,7 +171,7 @@ symvd/ObjectPicking-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -173,11 +181,11 @@ symvd/ObjectPicking-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: EquiCnnPolicy
-  policy_kwargs: {encoder: reference, n_hidden: 16}
+  policy_kwargs: {encoder: strided, n_hidden: 32}
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01

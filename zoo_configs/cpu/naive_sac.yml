@@ -7,7 +7,7 @@ symvd/BlockInBowl-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -17,16 +17,16 @@ symvd/BlockInBowl-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -38,7 +38,7 @@ symvd/BlockPulling-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -48,20 +48,24 @@ symvd/BlockPulling-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 0.7
+    kind: imperfect_planner
   train_freq: 1
 symvd/BlockPushing-v0:
   batch_size: 64
@@ -69,7 +73,7 @@ symvd/BlockPushing-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -79,16 +83,16 @@ symvd/BlockPushing-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -100,7 +104,7 @@ symvd/BlockReaching-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -110,20 +114,24 @@ symvd/BlockReaching-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 2.55
+    kind: imperfect_planner
   train_freq: 1
 symvd/BlockStacking-v0:
   batch_size: 64
@@ -131,7 +139,7 @@ symvd/BlockStacking-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -141,16 +149,16 @@ symvd/BlockStacking-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -162,7 +170,7 @@ symvd/DrawerOpening-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -172,16 +180,16 @@ symvd/DrawerOpening-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
@@ -193,7 +201,7 @@ symvd/ObjectPicking-v0:
   distill: naive
   ema_factor: 0.05
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   kd: 0.0001
@@ -203,16 +211,16 @@ symvd/ObjectPicking-v0:
   lambda_schedule: pd
   learning_rate: 0.001
   learning_starts: 0
-  n_demo_episodes: 100
+  n_demo_episodes: 25
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01

@@ -5,20 +5,20 @@ symvd/BlockInBowl-v0:
   batch_size: 64
   buffer_size: 20000
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   learning_rate: 0.001
   learning_starts: 0
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -26,20 +26,20 @@ symvd/BlockPulling-v0:
   batch_size: 64
   buffer_size: 20000
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   learning_rate: 0.001
   learning_starts: 0
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -47,20 +47,20 @@ symvd/BlockPushing-v0:
   batch_size: 64
   buffer_size: 20000
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   learning_rate: 0.001
   learning_starts: 0
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -68,20 +68,20 @@ symvd/BlockReaching-v0:
   batch_size: 64
   buffer_size: 20000
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   learning_rate: 0.001
   learning_starts: 0
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -89,20 +89,20 @@ symvd/BlockStacking-v0:
   batch_size: 64
   buffer_size: 20000
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   learning_rate: 0.001
   learning_starts: 0
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -110,20 +110,20 @@ symvd/DrawerOpening-v0:
   batch_size: 64
   buffer_size: 20000
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   learning_rate: 0.001
   learning_starts: 0
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
@@ -131,20 +131,20 @@ symvd/ObjectPicking-v0:
   batch_size: 64
   buffer_size: 20000
   ent_coef: auto_0.01
-  env_kwargs: {obs_size: 64}
+  env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
   learning_rate: 0.001
   learning_starts: 0
   n_envs: 1
-  n_timesteps: 3000
+  n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
     features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
-    features_extractor_kwargs: {encoder: reference, n_hidden: 16}
+    features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
-      qf: [64]
+      qf: [128]
   target_entropy: -5.0
   tau: 0.01
   train_freq: 1
