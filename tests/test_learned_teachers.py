@@ -138,3 +138,19 @@ def test_drq_encoder_presets(kwargs):
     encoder = DrQEncoder(gym.spaces.Box(0, 1, (2, 64, 64), np.float32), features_dim=20, **kwargs)
     features = encoder(th.rand(3, 2, 64, 64))
     assert features.shape == (3, 20) and features.abs().max() <= 1.0  # LayerNorm + tanh
+
+
+def test_a_noisy_evaluation_above_the_threshold_does_not_stop_training():
+    from types import SimpleNamespace
+
+    from sb3_symvd.teachers.train import StopOnConfirmedRewardThreshold
+
+    env = make_vec_env(ToyReachGraspEnv, n_envs=1, seed=0)
+    model = TD3BC("DrQCnnPolicy", env, n_demo_episodes=0, seed=0, **small())  # untrained: never grasps
+    stop = StopOnConfirmedRewardThreshold(0.9, lambda: make_seeded_vec_env(ToyReachGraspEnv, seed=7), n_episodes=10)
+    stop.init_callback(model)
+    stop.parent = SimpleNamespace(last_mean_reward=1.0)  # an EvalCallback that got lucky
+    assert stop.on_step() is True  # keep training
+    assert len(stop.confirmations) == 1 and stop.confirmations[0][1].mean_reward < 0.9
+    stop.parent.last_mean_reward = 0.5
+    assert stop.on_step() is True and len(stop.confirmations) == 1  # below threshold: no confirmation run
