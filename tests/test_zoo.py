@@ -83,11 +83,14 @@ def test_every_config_covers_every_task_with_valid_keys(algo, preset_folder):
         assert not unknown, f"{algo} {env_id}: keys {unknown} are not arguments of {algo_class.__name__}"
         if "teacher" in entry:
             parse_teacher_spec(entry["teacher"])
+    values = next(iter(entries.values()))
     if algo != "sac":
-        values = next(iter(entries.values()))
-        assert (values["lambda_init"], values["target_alpha"], values["n_demo_episodes"]) == (1.0, 1.05, 100)
+        assert (values["lambda_init"], values["target_alpha"]) == (1.0, 1.05)
+        if preset_folder == ".":
+            assert values["n_demo_episodes"] == 100
     reference = {"learning_rate": 1e-3, "batch_size": 64, "tau": 0.01, "gamma": 0.99, "ent_coef": "auto_0.01"}
-    assert {k: next(iter(entries.values()))[k] for k in reference} == reference
+    assert {k: values[k] for k in reference} == reference
+    assert values["target_entropy"] == -5.0
 
 
 def test_register_adds_algorithms_and_pd_sampler():

@@ -7,8 +7,7 @@ so that a zoo run and an experiment-runner run of the same configuration use the
     python -m sb3_symvd.zoo.make_configs            # (re)write zoo_configs/*.yml and zoo_configs/cpu/*.yml
     python -m sb3_symvd.zoo.make_configs --check    # exit 1 if a file differs from what would be written
 
-Keys the presets leave to SB3 defaults get the reference Equi-SAC values of :data:`REFERENCE_SAC_KWARGS`. Classes in
-``policy_kwargs`` (e.g. ``features_extractor_class``) are written as ``module.ClassName`` strings, which
+Classes in ``policy_kwargs`` (e.g. ``features_extractor_class``) are written as ``module.ClassName`` strings, which
 :class:`~sb3_symvd.zoo.experiment.ZooExperimentManager` imports back (no ``eval``).
 """
 
@@ -24,9 +23,6 @@ import yaml
 from sb3_symvd.experiments.configs import CONFIGURATIONS, TASKS, Preset, get_preset
 from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS
 from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS
-
-#: The reference Equi-SAC settings (initial temperature 0.01, target entropy -5) where the presets are silent.
-REFERENCE_SAC_KWARGS: dict[str, Any] = {"ent_coef": "auto_0.01", "target_entropy": -5.0}
 
 #: The paper's distillation settings (lambda_0 = 1, R_target = 1.05 R_teacher) and the reference controller's gains
 #: and EMA factor (DESIGN.md §3), spelled out in every distilling configuration.
@@ -67,7 +63,6 @@ def zoo_entry(algo: str, task: str, preset_name: str) -> dict[str, Any]:
         "n_envs": preset.n_envs,
         "policy": configuration.policy,
         "env_kwargs": dict(preset.env_kwargs),
-        **REFERENCE_SAC_KWARGS,
         **preset.algo_kwargs,
     }
     policy_kwargs = _policy_kwargs(preset_name, preset, configuration.equivariant)
