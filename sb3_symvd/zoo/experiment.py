@@ -48,8 +48,12 @@ def check_env_entry(config: str, env_id: str) -> None:
         )
 
 
-def check_teacher(spec: Any) -> None:
-    """Validate a ``teacher:`` spec (nothing is built or loaded), so that a bad one fails before any env or model."""
+#: Hyperparameters holding a teacher spec: SymVDSAC's ``teacher``, the teacher algorithms' ``demo_teacher``.
+TEACHER_KEYS = ("teacher", "demo_teacher")
+
+
+def check_teacher(spec: Any, key: str = "teacher") -> None:
+    """Validate a teacher spec (nothing is built or loaded), so that a bad one fails before any env or model."""
     from sb3_symvd.teachers import Teacher, parse_teacher_spec
 
     if spec is None or isinstance(spec, Teacher):
@@ -57,7 +61,7 @@ def check_teacher(spec: Any) -> None:
     try:
         parse_teacher_spec(spec)
     except (ValueError, TypeError) as error:
-        raise ZooConfigError(f"bad teacher spec {spec!r} in the hyperparameters: {error}") from None
+        raise ZooConfigError(f"bad teacher spec {key}={spec!r} in the hyperparameters: {error}") from None
 
 
 def prepare_rdb_storage(storage: str, attempts: int = 5) -> None:
@@ -115,7 +119,8 @@ class ZooExperimentManager(ExperimentManager):
                 f"registered for the adaptive-lambda configurations, samplers exist for {sorted(HYPERPARAMS_SAMPLER)}"
             )
         hyperparams, saved_hyperparams = super().read_hyperparameters()
-        check_teacher(hyperparams.get("teacher"))
+        for key in TEACHER_KEYS:
+            check_teacher(hyperparams.get(key), key)
         if self.optimize_hyperparameters and self.n_evaluations is None:
             n_timesteps = self.n_timesteps if self.n_timesteps > 0 else int(hyperparams["n_timesteps"])
             self.n_evaluations = max(1, n_timesteps // PAPER_EVAL_FREQ)
