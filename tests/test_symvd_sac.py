@@ -226,3 +226,50 @@ def test_configuration_errors():
     plain = SymVDSAC("MlpPolicy", _env(), distill="none", policy_kwargs=MLP)  # plain SAC needs no teacher
     plain.learn(5)
     assert np.isnan(plain.replay_buffer.teacher_actions[: plain.replay_buffer.pos]).all()
+
+
+# ---------------------------------------------------------------------------------------------------------- learning
+LEARNING_ENV = dict(block_distance=(0.3, 0.9), max_steps=10)
+LEARNING_HPARAMS = dict(
+    n_demo_episodes=20, batch_size=64, learning_rate=3e-4, gamma=0.95, ent_coef="auto_0.01", tau=0.01
+)
+LEARNING_CONFIGS = {
+    "symvd": ("EquiCnnPolicy", "symmetric", dict(n_hidden=8)),
+    "naive": ("MlpPolicy", "naive", dict(net_arch=[64, 64])),
+}
+
+
+def learn_and_evaluate(config: str, seed: int, steps: int = 1200) -> tuple[float, float]:
+    """Train one paper configuration on the toy task with the biased teacher; (eval reward, teacher reward)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    th.set_num_threads(1)
+    policy, distill, policy_kwargs = LEARNING_CONFIGS[config]
+    env = make_vec_env(ToyReachGraspEnv, n_envs=1, seed=seed, env_kwargs=LEARNING_ENV)
+    model = SymVDSAC(
+        policy,
+        env,
+        teacher=BiasedTeacher(),
+        distill=distill,
+        policy_kwargs=policy_kwargs,
+        seed=seed,
+        **LEARNING_HPARAMS,
+    )
+    model.learn(steps)
+    eval_env = make_vec_env(ToyReachGraspEnv, n_envs=1, seed=1000 + seed, env_kwargs=LEARNING_ENV)
+    reward, _ = evaluate_policy(model, eval_env, n_eval_episodes=50, deterministic=True)
+    return float(reward), float(model.teacher_reward)
+
+
+@pytest.mark.slow
+def test_symvd_beats_naive_distillation_of_a_symmetry_breaking_teacher():
+    """SymVD (equivariant student, symmetric loss, PD lambda) vs naive distillation into a plain MLP student, with a
+    teacher whose planar action carries a fixed world-direction bias (mean reward ~0.25), 1200 student steps."""
+    seeds = (0, 1, 2)
+    results = {name: [learn_and_evaluate(name, seed) for seed in seeds] for name in LEARNING_CONFIGS}
+    for name, runs in results.items():
+        print(f"{name}: eval rewards {[r for r, _ in runs]}, teacher {[t for _, t in runs]}")
+    symvd = np.array([r for r, _ in results["symvd"]])
+    naive = np.array([r for r, _ in results["naive"]])
+    assert symvd.mean() > naive.mean()
+    assert symvd.mean() > np.mean([t for _, t in results["symvd"]])  # the student surpasses its teacher

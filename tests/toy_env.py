@@ -1,6 +1,7 @@
 """A tiny, fast, exactly C4-symmetric image task for tests: move the gripper onto the block, lower it, close it.
 
-World: a square workspace ``[-1, 1]^2`` (a C4-invariant set), a block at ``b`` and a gripper at ``(g, z)``.
+World: a square workspace ``[-1, 1]^2`` (a C4-invariant set), a block at ``b`` (uniform direction, distance in
+``block_distance`` from the centre) and a gripper at ``(g, z)``, starting at the centre, ``z = Z_START``.
 Observation ``Box(0, 1, (2, S, S), float32)``, gripper-centred like BulletArm's eye-in-hand view:
 channel 0 draws the block as a Gaussian blob at its offset ``b - g`` (rows follow world +x, columns world +y, pixel
 centres symmetric about the image centre, so rotating the scene by 90 degrees is exactly ``torch.rot90(obs, 1)``);
@@ -25,6 +26,7 @@ from sb3_symvd.teachers.base import Teacher
 STEP = 0.25
 REACH = 0.2
 Z_GRASP = 0.3
+Z_START = 0.75  # two steps down to Z_GRASP
 VIEW = 2.0  # half-width of the gripper-centred view, world units
 
 
@@ -33,8 +35,8 @@ class ToyReachGraspEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, size: int = 16, max_steps: int = 12):
-        self.size, self.max_steps = size, max_steps
+    def __init__(self, size: int = 16, max_steps: int = 8, block_distance: tuple[float, float] = (0.25, 0.5)):
+        self.size, self.max_steps, self.block_distance = size, max_steps, block_distance
         self.observation_space = spaces.Box(0.0, 1.0, (2, size, size), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
         self.reward_range = (0.0, 1.0)  # per step; the episode return is at most 1 (it ends on success)
@@ -42,16 +44,14 @@ class ToyReachGraspEnv(gym.Env):
         self._px, self._py = np.meshgrid(centres, centres, indexing="ij")  # rows +x, columns +y
         self.block = np.zeros(2)
         self.gripper = np.zeros(2)
-        self.z = 1.0
+        self.z = Z_START
         self.steps = 0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self.gripper, self.z, self.steps = np.zeros(2), 1.0, 0
-        while True:
-            self.block = self.np_random.uniform(-0.9, 0.9, size=2)
-            if np.linalg.norm(self.block) > 0.5:
-                break
+        self.gripper, self.z, self.steps = np.zeros(2), Z_START, 0
+        angle = self.np_random.uniform(0, 2 * np.pi)
+        self.block = self.np_random.uniform(*self.block_distance) * np.array([np.cos(angle), np.sin(angle)])
         return self._obs(), {}
 
     def step(self, action: np.ndarray):

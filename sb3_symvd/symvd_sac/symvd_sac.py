@@ -285,11 +285,14 @@ class SymVDSAC(SAC):
             critic_loss.backward()
             self.critic.optimizer.step()
 
-            self.critic.requires_grad_(False)
+            trainable = [p for p in self.critic.parameters() if p.requires_grad]
+            for param in trainable:
+                param.requires_grad_(False)
             try:
                 q_values_pi = th.cat(self.critic(replay_data.observations, actions_pi), dim=1)
             finally:
-                self.critic.requires_grad_(True)
+                for param in trainable:
+                    param.requires_grad_(True)
             min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
             sac_loss = (ent_coef * log_prob - min_qf_pi).mean()
             actor_loss = sac_loss
