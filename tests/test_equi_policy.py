@@ -21,7 +21,7 @@ SIDE = 32
 
 
 class DotImageEnv(gym.Env):
-    """A dot on a 2-channel ``(2, side, side)`` image (channel 1 is a constant 'holding' bit); the planar action
+    """A blurred dot on a 2-channel ``(2, side, side)`` image (channel 1 is a constant 'holding' bit); the planar action
     moves the dot (rows = +x, columns = +y) and the reward is minus its distance to the image centre."""
 
     metadata = {"render_modes": []}
@@ -32,11 +32,12 @@ class DotImageEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
         self._pos = np.zeros(2)
         self._steps = 0
+        self._grid = np.mgrid[0:side, 0:side].astype(np.float32)
 
     def _obs(self) -> np.ndarray:
-        obs = np.zeros(self.observation_space.shape, np.float32)
-        row, col = np.clip(np.round(self._pos), 0, self.side - 1).astype(int)
-        obs[0, row, col] = 1.0
+        obs = np.empty(self.observation_space.shape, np.float32)
+        squared = (self._grid[0] - self._pos[0]) ** 2 + (self._grid[1] - self._pos[1]) ** 2
+        obs[0] = np.exp(-squared / 8.0)  # a blob of 2 px standard deviation
         obs[1] = float(self._steps % 2)
         return obs
 
@@ -220,3 +221,31 @@ def test_bad_inputs_raise_clear_errors(obs_shape, action_space, kwargs, message)
     obs_space = spaces.Box(0, 1, obs_shape, np.float32)
     with pytest.raises(ValueError, match=message):
         EquiCnnPolicy(obs_space, action_space, lambda _: 1e-3, **kwargs)
+
+
+@pytest.mark.slow
+def test_fast_preset_learns_dot_centering():
+    """~1 minute: 2000 SAC steps with the strided encoder move the dot towards the centre clearly better than at
+    the start (random init: about -3.2 per episode; the optimum is about -0.8)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    model = SAC(
+        EquiCnnPolicy,
+        DotImageEnv(),
+        learning_starts=200,
+        batch_size=64,
+        buffer_size=5000,
+        policy_kwargs=dict(n_hidden=16, encoder="strided"),
+        seed=0,
+        device="cpu",
+    )
+
+    def score() -> float:
+        env = DotImageEnv()
+        env.reset(seed=123)  # the same start states before and after training
+        return evaluate_policy(model, env, n_eval_episodes=20)[0]
+
+    before = score()
+    model.learn(2000)
+    after = score()
+    assert after > before + 0.3, (before, after)
