@@ -60,7 +60,8 @@ class SymVDSAC(SAC):
         controller follows the run's ``EvalCallback`` (rl-zoo3 adds one).
     :param eval_freq: steps between the controller's own evaluations. :param n_eval_episodes: episodes per evaluation.
     :param n_demo_episodes: teacher episodes stored before learning (paper: 100).
-    The other parameters are SAC's.
+    The other parameters are SAC's (defaults as SAC's except ``buffer_size=100_000`` and ``batch_size=64``, the
+    paper's, and ``learning_starts=0``; ``n_steps`` must stay 1).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**SAC.policy_aliases, "EquiCnnPolicy": EquiCnnPolicy}
@@ -98,6 +99,7 @@ class SymVDSAC(SAC):
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
+        n_steps: int = 1,
         ent_coef: str | float = "auto",
         target_update_interval: int = 1,
         target_entropy: str | float = "auto",
@@ -118,6 +120,8 @@ class SymVDSAC(SAC):
             raise ValueError(f"lambda_schedule must be one of {LAMBDA_SCHEDULES}, got {lambda_schedule!r}")
         if n_demo_episodes < 0:
             raise ValueError(f"n_demo_episodes must be >= 0, got {n_demo_episodes}")
+        if n_steps != 1:
+            raise ValueError(f"SymVDSAC uses 1-step returns (TeacherReplayBuffer), got n_steps={n_steps}")
         super().__init__(
             policy,
             env,
@@ -133,6 +137,7 @@ class SymVDSAC(SAC):
             replay_buffer_class=replay_buffer_class or TeacherReplayBuffer,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
             ent_coef=ent_coef,
             target_update_interval=target_update_interval,
             target_entropy=target_entropy,
