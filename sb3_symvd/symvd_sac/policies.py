@@ -42,8 +42,10 @@ from sb3_symvd.common.equivariant import (
 )
 from sb3_symvd.symmetry import BULLETARM_LAYOUT, ActionLayout, SymmetryGroup
 
-#: ``policy_kwargs`` presets. ``cpu``: the reference stack, 16 fields, for 64x64 images (a 2-core CPU run);
-#: ``fast``: the NatureCNN-budget strided encoder (32 fields), for 64x64 or 128x128 images.
+#: ``policy_kwargs`` presets for CPU runs (numbers: one SAC update, batch 64, 64x64x2, process CPU time on one
+#: thread of the shared 2-core machine, ``benchmarks/bench_sac_update.py``):
+#: ``cpu``: the reference stack with 16 fields, for 64x64 images (~280-350 ms, 20-25 GFLOP per update);
+#: ``fast``: the NatureCNN-budget strided encoder with 32 fields, 64x64 or 128x128 (~130-160 ms, 7.5-9 GFLOP).
 CPU_PRESET_POLICY_KWARGS: dict[str, dict[str, Any]] = {
     "cpu": dict(n_hidden=16, encoder="reference"),
     "fast": dict(n_hidden=32, encoder="strided"),
