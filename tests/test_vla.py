@@ -232,3 +232,28 @@ def test_in_process_loader_prompt_and_missing_weights(tmp_path):
         OpenVLAInProcess(str(tmp_path / "openvla-7b"), device="cpu")
     with pytest.raises(FileNotFoundError, match="no OpenVLA checkpoint"):
         make_teacher({"kind": "vla_local", "model_path": str(tmp_path / "missing"), "device": "cpu"})
+
+
+def test_openvla_model_class_resolves_a_trust_remote_code_checkpoint(tmp_path):
+    """A local checkpoint whose config.json maps AutoModelForVision2Seq to its own module, as OpenVLA's does."""
+    pytest.importorskip("transformers")
+    from sb3_symvd.teachers.vla import openvla_model_class
+
+    (tmp_path / "configuration_tiny.py").write_text(
+        "from transformers import PretrainedConfig\n\n\n"
+        "class TinyVLAConfig(PretrainedConfig):\n    model_type = 'tiny_vla'\n"
+    )
+    (tmp_path / "modeling_tiny.py").write_text(
+        "from transformers import PreTrainedModel\n\nfrom .configuration_tiny import TinyVLAConfig\n\n\n"
+        "class TinyVLAForActionPrediction(PreTrainedModel):\n    config_class = TinyVLAConfig\n\n"
+        "    def predict_action(self, unnorm_key=None, do_sample=False, **inputs):\n        return [0.0] * 7\n"
+    )
+    auto_map = {
+        "AutoConfig": "configuration_tiny.TinyVLAConfig",
+        "AutoModelForVision2Seq": "modeling_tiny.TinyVLAForActionPrediction",
+    }
+    (tmp_path / "config.json").write_text(json.dumps({"model_type": "tiny_vla", "auto_map": auto_map}))
+    model_class = openvla_model_class(str(tmp_path))
+    assert model_class.__name__ in ("TinyVLAForActionPrediction", "AutoModelForVision2Seq")
+    if model_class.__name__ == "TinyVLAForActionPrediction":
+        assert hasattr(model_class, "predict_action")

@@ -201,15 +201,19 @@ class OpenVLAInProcess:
             )
         try:
             import torch
-            from transformers import AutoModelForVision2Seq, AutoProcessor
+            from transformers import AutoProcessor
         except ImportError as error:  # pragma: no cover - depends on the installed extras
             raise ImportError("OpenVLAInProcess needs `pip install sb3-symvd[vla]` (transformers)") from error
         self.device, self.torch_dtype = device, getattr(torch, dtype)
         kwargs = {"attn_implementation": attn_implementation} if attn_implementation else {}
         self.processor = AutoProcessor.from_pretrained(model_path, trust_remote_code=True)
-        self.model = AutoModelForVision2Seq.from_pretrained(
-            model_path, torch_dtype=self.torch_dtype, low_cpu_mem_usage=True, trust_remote_code=True, **kwargs
-        ).to(device)
+        self.model = (
+            openvla_model_class(model_path)
+            .from_pretrained(
+                model_path, torch_dtype=self.torch_dtype, low_cpu_mem_usage=True, trust_remote_code=True, **kwargs
+            )
+            .to(device)
+        )
 
     @staticmethod
     def prompt(instruction: str) -> str:
@@ -226,6 +230,28 @@ class OpenVLAInProcess:
         with torch.inference_mode():
             action = self.model.predict_action(**inputs, unnorm_key=unnorm_key, do_sample=False)
         return np.asarray(action, dtype=np.float64)
+
+
+def openvla_model_class(model_path: str) -> type:
+    """``AutoModelForVision2Seq`` where ``transformers`` has it (< 5); otherwise the class the checkpoint's
+    ``config.json`` registers for it in ``auto_map`` (OpenVLA's ``modeling_prismatic.OpenVLAForActionPrediction``),
+    loaded as ``trust_remote_code``. OpenVLA's own code pins ``transformers==4.40.1``."""
+    try:
+        from transformers import AutoModelForVision2Seq
+
+        return AutoModelForVision2Seq
+    except ImportError:
+        from transformers import AutoConfig
+        from transformers.dynamic_module_utils import get_class_from_dynamic_module
+
+    config = AutoConfig.from_pretrained(model_path, trust_remote_code=True)
+    reference = (getattr(config, "auto_map", None) or {}).get("AutoModelForVision2Seq")
+    if reference is None:
+        raise ImportError(
+            f"{model_path}: this transformers has no AutoModelForVision2Seq and the checkpoint's auto_map names no "
+            "class for it; install transformers<5 (OpenVLA pins 4.40.1)"
+        )
+    return get_class_from_dynamic_module(reference, model_path)
 
 
 # --------------------------------------------------------------------------------------------------- serving
