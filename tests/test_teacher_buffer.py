@@ -98,6 +98,11 @@ def test_teacher_action_belongs_to_its_own_observation_across_auto_reset(optimiz
     episode, episode_next = samples.observations[:, 1], samples.next_observations[:, 1]
     assert np.allclose((t_next - t).numpy(), 0.01) and np.allclose(episode.numpy(), episode_next.numpy())
     np.testing.assert_allclose(samples.teacher_actions.numpy(), samples.observations.numpy(), atol=1e-6)
+    # continuing the run (no env reset): the teacher keeps its per-env state, reset only where episodes ended
+    n_resets, start = len(teacher.resets), buf.pos
+    model.learn(12, reset_num_timesteps=False)
+    ended = [np.flatnonzero(buf.dones[row]).tolist() for row in range(start, buf.pos)]
+    assert teacher.resets[n_resets:] == [e for e in ended if e]
 
 
 def test_samples_keep_every_sb3_field_in_order():

@@ -92,9 +92,10 @@ class LambdaCallback(BaseCallback):
 
     ``update="episode"``: one update per finished training episode, from its return and length (reads the
     ``Monitor`` ``"episode"`` info, else sums the rewards itself).
-    ``update="eval"``: one update per evaluation: every ``eval_freq`` calls it runs ``evaluate_policy`` on
-    ``eval_env`` when given; otherwise it follows the first ``EvalCallback`` of the run (rl-zoo3 adds one), reading
-    its ``last_mean_reward`` right after each of its evaluations (this callback runs after the run's callbacks).
+    ``update="eval"``: one update per evaluation: every ``eval_freq`` calls (env steps per env) it runs
+    ``evaluate_policy`` on ``eval_env`` when given; otherwise it follows the first ``EvalCallback`` of the run
+    (rl-zoo3 adds one), reading its ``last_mean_reward`` right after each of its evaluations (this callback runs
+    after the run's callbacks).
     Logs ``train/lambda``, ``train/lambda_reward_avg``.
     """
 

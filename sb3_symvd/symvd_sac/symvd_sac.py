@@ -58,7 +58,8 @@ class SymVDSAC(SAC):
     :param lambda_update: ``"episode"`` (every finished training episode, the reference's choice) or ``"eval"``.
     :param lambda_eval_env: env evaluated every ``eval_freq`` steps for ``lambda_update="eval"``; without it the
         controller follows the run's ``EvalCallback`` (rl-zoo3 adds one).
-    :param eval_freq: steps between the controller's own evaluations. :param n_eval_episodes: episodes per evaluation.
+    :param eval_freq: callback calls (env steps per env, as for SB3's ``EvalCallback``) between the controller's own
+        evaluations. :param n_eval_episodes: episodes per evaluation.
     :param n_demo_episodes: teacher episodes stored before learning (paper: 100).
     The other parameters are SAC's (defaults as SAC's except ``buffer_size=100_000`` and ``batch_size=64``, the
     paper's, and ``learning_starts=0``; ``n_steps`` must stay 1).
@@ -411,13 +412,15 @@ class SymVDSAC(SAC):
                 f"distill={self.distill!r} needs a teacher: this model has none (teachers are not saved with the "
                 "model; pass teacher=... to load)"
             )
-        if isinstance(self.replay_buffer, TeacherReplayBuffer) and (reset_num_timesteps or self._last_obs is None):
+        env_reset = reset_num_timesteps or self._last_obs is None  # what BaseAlgorithm._setup_learn decides
+        if env_reset and isinstance(self.replay_buffer, TeacherReplayBuffer):
             self.replay_buffer.end_segments()  # the env is about to be reset mid-episode
         total_timesteps, callback = super()._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         if self.teacher is not None:
-            self.teacher.reset(np.arange(self.n_envs))
+            if env_reset:
+                self.teacher.reset(np.arange(self.n_envs))
             if not self.demos_collected and self.n_demo_episodes > 0:
                 self.collect_demonstrations(self.n_demo_episodes, progress_bar=progress_bar)
         if self.lambda_schedule == "pd" and self.distill != "none" and self.lambda_controller.target_reward is None:
