@@ -25,10 +25,9 @@ def heightmap_frame(obs: np.ndarray, size: int = 224) -> np.ndarray:
     """The heightmap channel as a grey RGB image (rows world +x downwards, columns world +y to the right), with a
     green border while the gripper holds something."""
     grey = (np.clip(obs[0] / _HEIGHT_RANGE, 0.0, 1.0) * 255).astype(np.uint8)
-    repeat = max(size // grey.shape[0], 1)
-    grey = np.kron(grey, np.ones((repeat, repeat), np.uint8))
-    frame = np.zeros((size, size, 3), np.uint8)
-    frame[: grey.shape[0], : grey.shape[1]] = grey[:size, :size, None]
+    rows = np.arange(size) * grey.shape[0] // size  # nearest-neighbour resize to the full panel
+    cols = np.arange(size) * grey.shape[1] // size
+    frame = np.repeat(grey[np.ix_(rows, cols)][:, :, None], 3, axis=2)
     if obs[1, 0, 0] > 0.5:
         frame[:4], frame[-4:], frame[:, :4], frame[:, -4:] = (0, 200, 0), (0, 200, 0), (0, 200, 0), (0, 200, 0)
     return frame
