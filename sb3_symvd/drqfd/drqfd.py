@@ -4,23 +4,20 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
-from stable_baselines3.common.utils import polyak_update
-from torch.nn import functional as F
 
 from sb3_symvd.common.buffers import TeacherReplayBufferSamples
 from sb3_symvd.drqfd.augment import random_rotation, random_shift
 from sb3_symvd.drqfd.policies import DrQCnnPolicy
-from sb3_symvd.symvd_sac.symvd_sac import distillation_loss
+from sb3_symvd.symvd_sac.symvd_sac import DistilledSAC
 from sb3_symvd.teachers.base import Teacher
 from sb3_symvd.teachers.demos import DemonstrationPrefillMixin, image_buffer_defaults
 
 
-class DrQfD(DemonstrationPrefillMixin, SAC):
+class DrQfD(DemonstrationPrefillMixin, DistilledSAC):
     """SAC + DrQ augmentation + ``bc_coef * ||mu(s) - a_demo||^2`` on the demonstration rows of each batch.
 
     Every sampled batch is augmented before the losses: optionally (``so2_augmentation``) each transition's
@@ -28,7 +25,9 @@ class DrQfD(DemonstrationPrefillMixin, SAC):
     ``{2 pi k / so2_angles}`` (the symmetry module's ``L_g`` and ``R_g``); then the observation and the next
     observation get independent random shifts of up to ``image_pad`` pixels. The BC term compares the actor's
     deterministic action ``mu(s) = tanh(mean)`` with the demonstrator's action (both in [-1, 1], summed over
-    action dims, averaged over the demonstration rows of the batch) and is added to SAC's actor loss.
+    action dims, averaged over the demonstration rows of the batch: only they carry a label) and is added to SAC's
+    actor loss; the update is :class:`DistilledSAC`'s with ``w = bc_coef`` and ``m = 1`` (logged: ``train/bc_loss``,
+    and the SAC part alone as ``train/sac_actor_loss``).
 
     :param demo_teacher: the demonstrator (a ``Teacher`` or a ``make_teacher`` spec; default the planner).
     :param n_demo_episodes: demonstration episodes stored before learning (paper: 500+).
@@ -40,6 +39,7 @@ class DrQfD(DemonstrationPrefillMixin, SAC):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**SAC.policy_aliases, "DrQCnnPolicy": DrQCnnPolicy}
+    distill_log_key: ClassVar[str] = "train/bc_loss"
 
     def __init__(
         self,
@@ -71,67 +71,10 @@ class DrQfD(DemonstrationPrefillMixin, SAC):
             teacher_actions=labels,
         )
 
-    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        self.policy.set_training_mode(True)
-        optimizers = [self.actor.optimizer, self.critic.optimizer]
-        if self.ent_coef_optimizer is not None:
-            optimizers += [self.ent_coef_optimizer]
-        self._update_learning_rate(optimizers)
-        ones = th.ones(self.action_space.shape[0], device=self.device)
-        ent_coef_losses, ent_coefs, actor_losses, critic_losses, bc_losses = [], [], [], [], []
+    def _sample_batch(self, batch_size: int) -> TeacherReplayBufferSamples:
+        """A replay batch, augmented (:meth:`augment`)."""
+        return self.augment(super()._sample_batch(batch_size))  # type: ignore[arg-type]
 
-        for gradient_step in range(gradient_steps):
-            data = self.augment(self.replay_buffer.sample(batch_size, env=self._vec_normalize_env))
-            discounts = data.discounts if data.discounts is not None else self.gamma
-            if self.use_sde:
-                self.actor.reset_noise()
-            mean_actions, log_std, dist_kwargs = self.actor.get_action_dist_params(data.observations)
-            actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean_actions, log_std, **dist_kwargs)
-            log_prob = log_prob.reshape(-1, 1)
-
-            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-                ent_coef = th.exp(self.log_ent_coef.detach())
-                ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
-                ent_coef_losses.append(ent_coef_loss.item())
-                self.ent_coef_optimizer.zero_grad()
-                ent_coef_loss.backward()
-                self.ent_coef_optimizer.step()
-            else:
-                ent_coef = self.ent_coef_tensor
-            ent_coefs.append(ent_coef.item())
-
-            with th.no_grad():
-                next_actions, next_log_prob = self.actor.action_log_prob(data.next_observations)
-                next_q_values = th.cat(self.critic_target(data.next_observations, next_actions), dim=1)
-                next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
-                next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
-                target_q_values = data.rewards + (1 - data.dones) * discounts * next_q_values
-            current_q_values = self.critic(data.observations, data.actions)
-            critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
-            critic_losses.append(critic_loss.item())
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
-
-            q_values_pi = th.cat(self.critic(data.observations, actions_pi), dim=1)
-            min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
-            bc_loss = distillation_loss(th.tanh(mean_actions), data.teacher_actions, ones)
-            actor_loss = (ent_coef * log_prob - min_qf_pi).mean() + self.bc_coef * bc_loss
-            actor_losses.append(actor_loss.item())
-            bc_losses.append(bc_loss.item())
-            self.actor.optimizer.zero_grad()
-            actor_loss.backward()
-            self.actor.optimizer.step()
-
-            if gradient_step % self.target_update_interval == 0:
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-
-        self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/ent_coef", np.mean(ent_coefs))
-        self.logger.record("train/actor_loss", np.mean(actor_losses))
-        self.logger.record("train/critic_loss", np.mean(critic_losses))
-        self.logger.record("train/bc_loss", np.mean(bc_losses))
-        if len(ent_coef_losses) > 0:
-            self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
+    def _distillation_term(self) -> tuple[float, th.Tensor]:
+        """``(bc_coef, ones)``: BC on every action dim of the labelled (demonstration) rows."""
+        return self.bc_coef, th.ones(self.action_space.shape[0], device=self.device)
