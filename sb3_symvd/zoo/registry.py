@@ -4,8 +4,10 @@ rl-zoo3 picks the algorithm class from ``rl_zoo3.utils.ALGOS[--algo]``, the YAML
 log folder ``logs/<algo>/`` from it too, and the Optuna sampler from ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER``
 (``HYPERPARAMS_CONVERTER`` to reload a trial with ``--trial-id``). So each paper configuration is its own algorithm
 name (:data:`ZOO_ALGO_CONFIGURATIONS`), all mapped to :class:`~sb3_symvd.SymVDSAC`; the configuration itself
-(policy, ``distill``, ``lambda_schedule``, teacher) lives in ``zoo_configs/<algo>.yml``. Plain SAC keeps rl-zoo3's own
-``sac``. The PD sampler is registered for the configurations whose lambda is adaptive.
+(policy, ``distill``, ``lambda_schedule``, teacher) lives in ``zoo_configs/<algo>.yml``. The paper's NoDistill+NonEqui
+baseline is ``nodistill_sac`` (SymVDSAC with ``distill="none"``: SAC on a replay buffer pre-filled with the teacher's
+demonstrations, as every configuration of the paper); ``sac`` stays rl-zoo3's own SB3 SAC from an empty buffer. The
+PD sampler is registered for the configurations whose lambda is adaptive.
 """
 
 from __future__ import annotations
@@ -21,9 +23,10 @@ from sb3_symvd.symvd_sac import SymVDSAC
 from sb3_symvd.zoo.sampler import PDSearchSpace, convert_pd_params
 
 #: zoo algorithm name -> configuration name in :data:`sb3_symvd.experiments.configs.CONFIGURATIONS`.
-#: ``sac`` is rl-zoo3's own SB3 SAC (with rl-zoo3's SAC sampler); the others run SymVDSAC.
+#: ``sac`` is rl-zoo3's own SB3 SAC (with rl-zoo3's SAC sampler, no demonstrations); the others run SymVDSAC.
 ZOO_ALGO_CONFIGURATIONS: dict[str, str] = {
     "sac": "sac",
+    "nodistill_sac": "sac",
     "naive_sac": "naive",
     "symvd_sac": "symvd",
     "naive_equi_sac": "naive_equi",
