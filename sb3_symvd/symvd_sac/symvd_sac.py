@@ -20,6 +20,7 @@ from sb3_symvd.common.buffers import TeacherReplayBuffer, TeacherReplayBufferSam
 from sb3_symvd.symvd_sac.lambda_controller import LAMBDA_SCHEDULES, LambdaCallback, PDLambdaController
 from sb3_symvd.symvd_sac.policies import EquiCnnPolicy
 from sb3_symvd.teachers.base import Teacher
+from sb3_symvd.teachers.demos import collect_teacher_episodes
 
 SelfSymVDSAC = TypeVar("SelfSymVDSAC", bound="SymVDSAC")
 
@@ -470,34 +471,23 @@ class SymVDSAC(DistilledSAC):
         given. Requires ``_setup_learn`` to have reset the env (``learn`` calls this itself).
         """
         assert self.env is not None and self.teacher is not None and self._last_obs is not None
-        env, returns = self.env, []
-        running = np.zeros(env.num_envs)
+        env = self.env
         pbar = _progress_bar(n_episodes, "teacher demonstrations") if progress_bar else None
+
+        def act() -> tuple[np.ndarray, np.ndarray]:
+            return self._sample_action(0, None, env.num_envs)
+
+        def store(buffer_actions, new_obs, rewards, dones, infos) -> None:  # noqa: ANN001
+            self._demo_steps += env.num_envs
+            self._store_transition(self.replay_buffer, buffer_actions, new_obs, rewards, dones, infos)
+
         self._collecting_demos, self._demo_steps = True, 0
         try:
-            while len(returns) < n_episodes:
-                actions, buffer_actions = self._sample_action(0, None, env.num_envs)
-                new_obs, rewards, dones, infos = env.step(actions)
-                self._demo_steps += env.num_envs
-                raw = rewards if self._vec_normalize_env is None else self._vec_normalize_env.get_original_reward()
-                running += raw
-                self._store_transition(self.replay_buffer, buffer_actions, new_obs, rewards, dones, infos)
-                for idx in np.flatnonzero(dones):
-                    episode = infos[idx].get("episode")
-                    returns.append(float(episode["r"]) if episode else float(running[idx]))
-                    running[idx] = 0.0
-                    if pbar is not None:
-                        pbar.update(1)
+            returns = collect_teacher_episodes(self, act, store, n_episodes, pbar)
         finally:
             self._collecting_demos = False
             if pbar is not None:
                 pbar.close()
-        if isinstance(self.replay_buffer, TeacherReplayBuffer):
-            self.replay_buffer.end_segments()
-        self._last_obs = env.reset()  # type: ignore[assignment]
-        self._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
-        if self._vec_normalize_env is not None:
-            self._last_original_obs = self._vec_normalize_env.get_original_obs()
         self.teacher.reset(np.arange(env.num_envs))
         self.teacher_reward = float(np.mean(returns))
         self.demos_collected = True

@@ -8,6 +8,7 @@ teacher's action as label; later (online) transitions carry no label. The demons
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,51 @@ def image_buffer_defaults(kwargs: dict[str, Any]) -> dict[str, Any]:
     buffer_kwargs = {"obs_storage": "float16", **(kwargs.pop("replay_buffer_kwargs", None) or {})}
     defaults = {"buffer_size": 50_000, "learning_starts": 0, "optimize_memory_usage": True}
     return {**defaults, "replay_buffer_class": TeacherReplayBuffer, **kwargs, "replay_buffer_kwargs": buffer_kwargs}
+
+
+def collect_teacher_episodes(
+    model: Any,
+    act: Callable[[], tuple[np.ndarray, np.ndarray]],
+    store: Callable[[np.ndarray, Any, np.ndarray, np.ndarray, list[dict[str, Any]]], None],
+    n_episodes: int,
+    bar: Any = None,
+    episode_info: bool = True,
+) -> list[float]:
+    """Step ``model.env`` with teacher actions until ``n_episodes`` episodes end; return their returns.
+
+    :param model: an SB3 off-policy algorithm whose env is reset (``_last_obs`` current); with a
+        ``TeacherReplayBuffer`` its segments are ended afterwards.
+    :param act: ``() -> (env_actions, buffer_actions)``, both ``(n_envs, d)``, for the env's current state.
+    :param store: ``(buffer_actions, new_obs, rewards, dones, infos) -> None``: stores the transition with its
+        label (``is_demo=True``) and resets the teacher of the envs that are done.
+    :param bar: a tqdm bar advanced once per counted episode, or ``None``.
+    :param episode_info: measure a return by the Monitor's ``info["episode"]["r"]`` when present; otherwise (and
+        always when ``False``) by the running sum of original (un-normalised) rewards.
+    :return: the returns of every episode that ended (with several envs, possibly more than ``n_episodes``).
+        Afterwards the buffer's segments are ended and the env is reset (``_last_obs``, ``_last_episode_starts``,
+        ``_last_original_obs``); ``num_timesteps`` is untouched.
+    """
+    env, returns = model.env, []
+    running = np.zeros(env.num_envs)
+    while len(returns) < n_episodes:
+        actions, buffer_actions = act()
+        new_obs, rewards, dones, infos = env.step(actions)
+        raw = rewards if model._vec_normalize_env is None else model._vec_normalize_env.get_original_reward()
+        running += raw
+        store(buffer_actions, new_obs, rewards, dones, infos)
+        for idx in np.flatnonzero(dones):
+            episode = infos[idx].get("episode") if episode_info else None
+            returns.append(float(episode["r"]) if episode else float(running[idx]))
+            running[idx] = 0.0
+            if bar is not None:
+                bar.update(1)
+    if isinstance(model.replay_buffer, TeacherReplayBuffer):
+        model.replay_buffer.end_segments()
+    model._last_obs = env.reset()
+    model._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
+    if model._vec_normalize_env is not None:
+        model._last_original_obs = model._vec_normalize_env.get_original_obs()
+    return returns
 
 
 class DemonstrationPrefillMixin:
@@ -68,31 +114,22 @@ class DemonstrationPrefillMixin:
         teacher, env = self._resolved_demo_teacher(), self.env
         buffer: TeacherReplayBuffer = self.replay_buffer  # type: ignore[assignment]
         teacher.reset(np.arange(env.num_envs))
-        obs, returns, running = env.reset(), [], np.zeros(env.num_envs)
-        self._last_obs = obs
-        if self._vec_normalize_env is not None:
-            self._last_original_obs = self._vec_normalize_env.get_original_obs()
-        with tqdm(total=n_episodes, desc="demonstrations", unit="ep", disable=not progress_bar) as bar:
-            while len(returns) < n_episodes:
-                actions = teacher.act(env, self._last_obs)
-                buffer_actions = self.policy.scale_action(actions)
-                new_obs, rewards, dones, infos = env.step(actions)
-                raw = rewards if self._vec_normalize_env is None else self._vec_normalize_env.get_original_reward()
-                running += raw
-                buffer.stage_labels(buffer_actions, is_demo=True)
-                self._store_transition(buffer, buffer_actions, new_obs, rewards, dones, infos)
-                done_indices = np.flatnonzero(dones)
-                for i in done_indices:
-                    returns.append(float(running[i]))
-                    running[i] = 0.0
-                    bar.update(1)
-                if len(done_indices):
-                    teacher.reset(done_indices)
-        buffer.end_segments()
         self._last_obs = env.reset()
-        self._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
         if self._vec_normalize_env is not None:
             self._last_original_obs = self._vec_normalize_env.get_original_obs()
+
+        def act() -> tuple[np.ndarray, np.ndarray]:
+            actions = teacher.act(env, self._last_obs)
+            return actions, self.policy.scale_action(actions)
+
+        def store(buffer_actions, new_obs, rewards, dones, infos) -> None:  # noqa: ANN001
+            buffer.stage_labels(buffer_actions, is_demo=True)
+            self._store_transition(buffer, buffer_actions, new_obs, rewards, dones, infos)
+            if np.any(dones):
+                teacher.reset(np.flatnonzero(dones))
+
+        with tqdm(total=n_episodes, desc="demonstrations", unit="ep", disable=not progress_bar) as bar:
+            returns = collect_teacher_episodes(self, act, store, n_episodes, bar, episode_info=False)
         self.demos_collected, self.demo_reward = True, float(np.mean(returns))
         self.logger.record("rollout/demo_reward", self.demo_reward)
         if self.verbose >= 1:
