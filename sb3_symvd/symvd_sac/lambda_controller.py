@@ -30,6 +30,9 @@ from stable_baselines3.common.vec_env import VecEnv
 
 LAMBDA_SCHEDULES = ("pd", "constant")
 LAMBDA_UPDATES = ("episode", "eval")
+#: Default gains (SymVDSAC, the zoo and the presets read them from here).
+DEFAULT_KP = 3e-5
+DEFAULT_KD = 1e-4
 
 
 @dataclass
@@ -46,8 +49,8 @@ class PDLambdaController:
 
     lambda_init: float = 1.0
     lambda_max: float = 1.0
-    kp: float = 3e-5
-    kd: float = 1e-4
+    kp: float = DEFAULT_KP
+    kd: float = DEFAULT_KD
     target_reward: float | None = None
     ema_factor: float = 0.05
     lam: float | None = None

@@ -374,3 +374,7 @@ class EquiCnnPolicy(SACPolicy):
             share_features_extractor=self.share_features_extractor,
         )
         return data
+
+
+#: Policy aliases SymVDSAC adds to (or overrides in) ``SAC.policy_aliases``.
+POLICY_ALIASES: dict[str, type[SACPolicy]] = {"EquiCnnPolicy": EquiCnnPolicy}

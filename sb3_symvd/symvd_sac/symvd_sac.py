@@ -17,8 +17,14 @@ from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_symvd.common.buffers import TeacherReplayBuffer, TeacherReplayBufferSamples
-from sb3_symvd.symvd_sac.lambda_controller import LAMBDA_SCHEDULES, LambdaCallback, PDLambdaController
-from sb3_symvd.symvd_sac.policies import EquiCnnPolicy
+from sb3_symvd.symvd_sac.lambda_controller import (
+    DEFAULT_KD,
+    DEFAULT_KP,
+    LAMBDA_SCHEDULES,
+    LambdaCallback,
+    PDLambdaController,
+)
+from sb3_symvd.symvd_sac.policies import POLICY_ALIASES
 from sb3_symvd.teachers.base import Teacher
 from sb3_symvd.teachers.demos import collect_teacher_episodes
 
@@ -178,7 +184,7 @@ class SymVDSAC(DistilledSAC):
     paper's, and ``learning_starts=0``; ``n_steps`` must stay 1).
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**SAC.policy_aliases, "EquiCnnPolicy": EquiCnnPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**SAC.policy_aliases, **POLICY_ALIASES}
 
     def __init__(
         self,
@@ -190,8 +196,8 @@ class SymVDSAC(DistilledSAC):
         lambda_schedule: str = "pd",
         lambda_init: float = 1.0,
         lambda_max: float = 1.0,
-        kp: float = 3e-5,
-        kd: float = 1e-4,
+        kp: float = DEFAULT_KP,
+        kd: float = DEFAULT_KD,
         target_reward: float | None = None,
         target_alpha: float = 1.05,
         ema_factor: float = 0.05,
