@@ -40,7 +40,12 @@ class TeacherReplayBufferSamples(NamedTuple):
     is_demo: th.Tensor
 
 
-class TeacherReplayBuffer(ReplayBuffer):
+class TeacherLabelled:
+    """Marker base of every replay buffer that stores teacher labels (``stage_labels`` / ``end_segments``); the
+    algorithms test ``isinstance(buffer, TeacherLabelled)``, so Box, Dict, n-step and HER variants all qualify."""
+
+
+class TeacherReplayBuffer(TeacherLabelled, ReplayBuffer):
     """``ReplayBuffer`` with a teacher action and a demonstration flag per transition, and compact image storage.
 
     :param obs_storage: ``"auto"`` (the observation space's dtype), ``"float32"``, ``"float16"`` or ``"uint8"``.
@@ -211,3 +216,12 @@ def _quantisation(space: spaces.Box, obs_storage: str, bounds: tuple[float, floa
     if not high > low:
         raise ValueError(f"obs_bounds must satisfy low < high, got ({low}, {high})")
     return low, (high - low) / 255.0
+
+
+def teacher_buffer_class(observation_space: spaces.Space, n_steps: int = 1) -> type[ReplayBuffer]:
+    """The teacher-labelled buffer class for an observation space and an n-step return length."""
+    if n_steps != 1 or isinstance(observation_space, spaces.Dict):
+        raise NotImplementedError(
+            f"no teacher-labelled buffer for {type(observation_space).__name__} observations with n_steps={n_steps} yet"
+        )
+    return TeacherReplayBuffer
