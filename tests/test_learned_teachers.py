@@ -55,7 +55,7 @@ def test_demonstrations_prefill_the_buffer_and_carry_labels(algo):
     model.learn(24)
     buffer = model.replay_buffer
     demo_episode_ends = int((buffer.dones * buffer.is_demo).sum())
-    assert model.demos_collected and model.demo_reward == 1.0 and demo_episode_ends >= 6
+    assert model.demos_collected and model.teacher_reward == 1.0 and demo_episode_ends >= 6
     demo_rows = buffer.is_demo[: buffer.pos] == 1
     np.testing.assert_allclose(buffer.teacher_actions[: buffer.pos][demo_rows], buffer.actions[: buffer.pos][demo_rows])
     assert np.isnan(buffer.teacher_actions[: buffer.pos][~demo_rows]).all()  # online rows are unlabelled
@@ -101,7 +101,7 @@ def test_training_stops_at_the_threshold_and_saves_a_loadable_teacher(tmp_path, 
         save_path=tmp_path / algo,
     )
     assert result.reached_threshold and result.timesteps == 40
-    assert model.teacher_reward == result.teacher_reward and result.n_final_episodes == 10
+    assert result.demo_reward == model.teacher_reward == 1.0 and result.n_final_episodes == 10
     record = json.loads((tmp_path / f"{algo}.teacher.json").read_text())
     assert record["algo"] == algo and record["teacher_reward"] == result.teacher_reward
     teacher = make_teacher({"kind": "policy", "path": str(tmp_path / f"{algo}.zip")})

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
@@ -14,7 +15,8 @@ from toy_env import BiasedTeacher, ToyReachGraspEnv
 
 from sb3_symvd import EquiCnnPolicy, PlannerTeacher, SymVDSAC, Teacher
 from sb3_symvd.common.buffers import TeacherReplayBuffer
-from sb3_symvd.symvd_sac.symvd_sac import distillation_loss
+from sb3_symvd.common.distillation import distillation_loss
+from sb3_symvd.symvd_sac.lambda_controller import DEFAULT_EMA_FACTOR
 
 MLP = dict(net_arch=[16])
 EQUI = dict(n_hidden=4)
@@ -84,7 +86,7 @@ def test_the_four_paper_configurations_are_expressible():
     assert isinstance(default.policy, EquiCnnPolicy)
     assert (default.distill, default.lambda_schedule, default.n_demo_episodes) == ("symmetric", "pd", 100)
     assert default.lambda_controller.target_reward is None and default.lambda_ == 1.0
-    assert default.target_alpha == 1.05 and default.lambda_controller.ema_factor == 0.05
+    assert default.target_alpha == 1.05 and default.lambda_controller.ema_factor == DEFAULT_EMA_FACTOR
 
 
 # ------------------------------------------------------------------------------------------------------ training
@@ -99,7 +101,7 @@ def _fill(buffers, n=64, seed=0):
 
 
 def test_without_distillation_the_update_is_sb3_sac():
-    ours = SymVDSAC("MlpPolicy", _env(), distill="none", policy_kwargs=MLP, batch_size=16, seed=3)
+    ours = SymVDSAC("MlpPolicy", _env(), teacher=BiasedTeacher(), distill="none", policy_kwargs=MLP, seed=3)
     sac = SAC("MlpPolicy", _env(), policy_kwargs=MLP, batch_size=16, seed=3)
     ours.set_logger(configure(None, [""]))
     sac.set_logger(configure(None, [""]))
@@ -110,6 +112,21 @@ def test_without_distillation_the_update_is_sb3_sac():
         model.train(gradient_steps=5, batch_size=16)
     for (name, a), b in zip(ours.policy.state_dict().items(), sac.policy.state_dict().values()):
         th.testing.assert_close(a, b, msg=name)
+
+
+def test_without_a_teacher_on_a_foreign_env_learn_is_sb3_sac():
+    """No teacher on an env that is not a package task: one warning, then SAC's own buffer, collection and update,
+    bit for bit (the default distill="symmetric" with a policy that has no symmetry group is no error)."""
+    kwargs = dict(policy_kwargs=MLP, buffer_size=1_000, batch_size=16, learning_starts=20, seed=3)
+    with pytest.warns(UserWarning, match="not one of this package's tasks.*plain SAC") as record:
+        ours = SymVDSAC("MlpPolicy", _env(), **kwargs).learn(60)  # each model seeds the global RNGs when built
+    assert len(record) == 1 and ours.teacher is None and ours.distill == "symmetric"
+    sac = SAC("MlpPolicy", _env(), **kwargs).learn(60)
+    assert type(ours.replay_buffer) is type(sac.replay_buffer)
+    for (name, a), b in zip(ours.policy.state_dict().items(), sac.policy.state_dict().values()):
+        th.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+    assert ours.logger.name_to_value["train/lambda"] == 0.0
+    assert ours.num_timesteps == sac.num_timesteps == 60 and ours.teacher_reward is None
 
 
 def test_train_step_distills_and_spares_the_critic_gradients():
@@ -210,8 +227,6 @@ def test_bad_teacher_actions_name_the_teacher_and_the_step(kind, message):
 
 
 def test_configuration_errors():
-    with pytest.raises(ValueError, match="needs a teacher"):
-        SymVDSAC("MlpPolicy", _env())
     with pytest.raises(ValueError, match="symmetry_group"):
         _model("MlpPolicy", distill="symmetric")
     assert _model("MlpPolicy", distill="symmetric", distill_mask=[1, 0, 0, 1, 1])._mask.tolist() == [1, 0, 0, 1, 1]
@@ -223,9 +238,15 @@ def test_configuration_errors():
         _model(distill="symmetrical")
     with pytest.raises(ValueError, match="needs R_target"):
         _model(n_demo_episodes=0).learn(5)
-    plain = SymVDSAC("MlpPolicy", _env(), distill="none", policy_kwargs=MLP)  # plain SAC needs no teacher
+    plain = _model(distill="none")  # the teacher only demonstrates: no labels on the student's own steps
     plain.learn(5)
-    assert np.isnan(plain.replay_buffer.teacher_actions[: plain.replay_buffer.pos]).all()
+    student_rows = plain.replay_buffer.is_demo[: plain.replay_buffer.pos] == 0
+    assert (
+        student_rows.sum() == 5
+        and np.isnan(plain.replay_buffer.teacher_actions[: plain.replay_buffer.pos][student_rows]).all()
+    )
+    with pytest.raises(TypeError, match="teacher-labelled replay buffer"):
+        _model(replay_buffer_class=ReplayBuffer)
 
 
 # ---------------------------------------------------------------------------------------------------------- learning

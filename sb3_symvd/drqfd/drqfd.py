@@ -10,14 +10,13 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_symvd.common.buffers import TeacherReplayBufferSamples
+from sb3_symvd.common.distillation import DistilledSAC
+from sb3_symvd.common.teaching import TeacherArg, TeachingMixin, image_buffer_defaults
 from sb3_symvd.drqfd.augment import random_rotation, random_shift
 from sb3_symvd.drqfd.policies import DrQCnnPolicy
-from sb3_symvd.symvd_sac.symvd_sac import DistilledSAC
-from sb3_symvd.teachers.base import Teacher
-from sb3_symvd.teachers.demos import DemonstrationPrefillMixin, image_buffer_defaults
 
 
-class DrQfD(DemonstrationPrefillMixin, DistilledSAC):
+class DrQfD(TeachingMixin, DistilledSAC):
     """SAC + DrQ augmentation + ``bc_coef * ||mu(s) - a_demo||^2`` on the demonstration rows of each batch.
 
     Every sampled batch is augmented before the losses: optionally (``so2_augmentation``) each transition's
@@ -29,7 +28,9 @@ class DrQfD(DemonstrationPrefillMixin, DistilledSAC):
     actor loss; the update is :class:`DistilledSAC`'s with ``w = bc_coef`` and ``m = 1`` (logged: ``train/bc_loss``,
     and the SAC part alone as ``train/sac_actor_loss``).
 
-    :param demo_teacher: the demonstrator (a ``Teacher`` or a ``make_teacher`` spec; default the planner).
+    :param demo_teacher: the demonstrator (a ``Teacher`` or a ``make_teacher`` spec; default the exact planner;
+        ``None``: the task's default teacher, see :class:`~sb3_symvd.common.teaching.TeachingMixin`), kept as
+        ``teacher``; its measured reward is ``teacher_reward``.
     :param n_demo_episodes: demonstration episodes stored before learning (paper: 500+).
     :param bc_coef: weight of the BC term.
     :param image_pad: random-shift padding in pixels (0 = no shift).
@@ -45,7 +46,7 @@ class DrQfD(DemonstrationPrefillMixin, DistilledSAC):
         self,
         policy: str | type[BasePolicy],
         env: GymEnv | str,
-        demo_teacher: Teacher | str | dict[str, Any] | None = "planner",
+        demo_teacher: TeacherArg = "planner",
         n_demo_episodes: int = 500,
         bc_coef: float = 1.0,
         image_pad: int = 4,
@@ -53,7 +54,7 @@ class DrQfD(DemonstrationPrefillMixin, DistilledSAC):
         so2_angles: int = 16,
         **kwargs: Any,
     ):
-        self.demo_teacher, self.n_demo_episodes = demo_teacher, n_demo_episodes
+        self._init_teaching(demo_teacher, n_demo_episodes)
         self.bc_coef, self.image_pad = bc_coef, image_pad
         self.so2_augmentation, self.so2_angles = so2_augmentation, so2_angles
         super().__init__(policy, env, **image_buffer_defaults(kwargs))

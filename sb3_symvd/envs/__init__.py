@@ -6,22 +6,98 @@ full id). The conventions shared by all tasks are documented in :mod:`sb3_symvd.
 
 from __future__ import annotations
 
+import copy
 import re
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 
-from sb3_symvd.envs.base import WORKSPACE, WORKSPACE_CENTRE, ManipulationEnv, rotate_points, rotate_state
+if TYPE_CHECKING:
+    from sb3_symvd.envs.base import WORKSPACE, WORKSPACE_CENTRE, ManipulationEnv, rotate_points, rotate_state
 
-#: Task name (CamelCase) -> ``module:Class`` entry point; modules are imported only when an env is made.
-TASKS: dict[str, str] = {
-    "BlockPulling": "sb3_symvd.envs.block_pulling:BlockPullingEnv",
-    "DrawerOpening": "sb3_symvd.envs.drawer_opening:DrawerOpeningEnv",
-    "BlockStacking": "sb3_symvd.envs.block_stacking:BlockStackingEnv",
-    "BlockReaching": "sb3_symvd.envs.block_reaching:BlockReachingEnv",
-    "BlockPushing": "sb3_symvd.envs.block_pushing:BlockPushingEnv",
-    "BlockInBowl": "sb3_symvd.envs.block_in_bowl:BlockInBowlEnv",
-    "ObjectPicking": "sb3_symvd.envs.object_picking:ObjectPickingEnv",
+#: Names of :mod:`sb3_symvd.envs.base` offered here, imported on first access (PEP 562) rather than on
+#: ``import sb3_symvd``: ``base`` imports pybullet, which prints its banner; registering the ids needs none of it.
+_BASE_NAMES = frozenset({"WORKSPACE", "WORKSPACE_CENTRE", "ManipulationEnv", "rotate_points", "rotate_state"})
+
+
+def __getattr__(name: str) -> Any:
+    if name in _BASE_NAMES:
+        from sb3_symvd.envs import base
+
+        return getattr(base, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+@dataclass(frozen=True)
+class Task:
+    """One task of the package: what every part needs to know about it, in one place.
+
+    :param name: CamelCase name; the gymnasium id is ``symvd/<name>-v0``.
+    :param entry_point: ``module:Class``; the module is imported only when the env is made.
+    :param paper_teacher_reward: the average reward of the paper's lightweight teacher (Appendix table).
+    :param calibrated_teacher: a ``make_teacher`` spec of an imperfect teacher calibrated to ~0.4 on this task, or
+        ``None`` while none is calibrated (then :attr:`default_teacher` is :data:`UNCALIBRATED_TEACHER`).
+    """
+
+    name: str
+    entry_point: str
+    paper_teacher_reward: float
+    calibrated_teacher: dict[str, Any] | None = None
+
+    @property
+    def id(self) -> str:
+        return f"symvd/{self.name}-v0"
+
+    @property
+    def key(self) -> str:
+        """The snake_case name (``"block_pulling"``), as the envs' ``task_name`` and the experiment runner use it."""
+        return re.sub(r"(?<!^)(?=[A-Z])", "_", self.name).lower()
+
+    @property
+    def default_teacher(self) -> dict[str, Any]:
+        """The teacher ``SymVDSAC`` uses on this task when none is given (a fresh copy of the spec)."""
+        return copy.deepcopy(self.calibrated_teacher or UNCALIBRATED_TEACHER)
+
+
+#: The planner with an orientation-dependent planar bias (a symmetry-breaking error, the failure mode SymVD
+#: targets), of unmeasured quality: the default teacher of the tasks that have no calibrated teacher yet. Its actual
+#: reward is measured on the demonstrations (``teacher_reward``) and sets ``R_target``.
+UNCALIBRATED_TEACHER: dict[str, Any] = {
+    "kind": "imperfect_planner",
+    "bias": [0.0, 1.0],
+    "bias_mode": "orientation",
+    "bias_scale": 1.0,
 }
+
+#: Every task: paper teacher rewards from the paper's Appendix table. Calibrated teachers: ``ImperfectTeacher`` with
+#: an orientation bias, ``bias_scale`` found by ``sb3_symvd.teachers.calibrate`` for ~0.4 with 50-step episodes
+#: (measured with ``sb3_symvd.teachers.evaluate_teacher`` over 50 seeded episodes, see the README). Calibrate the
+#: other tasks the same way and put their spec here.
+TASK_TABLE: dict[str, Task] = {
+    task.name: task
+    for task in (
+        Task(
+            "BlockPulling",
+            "sb3_symvd.envs.block_pulling:BlockPullingEnv",
+            0.287,
+            {"kind": "imperfect_planner", "bias": [0.0, 1.0], "bias_mode": "orientation", "bias_scale": 0.7},
+        ),
+        Task("DrawerOpening", "sb3_symvd.envs.drawer_opening:DrawerOpeningEnv", 0.441),
+        Task("BlockStacking", "sb3_symvd.envs.block_stacking:BlockStackingEnv", 0.660),
+        Task(
+            "BlockReaching",
+            "sb3_symvd.envs.block_reaching:BlockReachingEnv",
+            0.460,
+            {"kind": "imperfect_planner", "bias": [0.0, 1.0], "bias_mode": "orientation", "bias_scale": 2.55},
+        ),
+        Task("BlockPushing", "sb3_symvd.envs.block_pushing:BlockPushingEnv", 0.475),
+        Task("BlockInBowl", "sb3_symvd.envs.block_in_bowl:BlockInBowlEnv", 0.514),
+        Task("ObjectPicking", "sb3_symvd.envs.object_picking:ObjectPickingEnv", 0.493),
+    )
+}
+#: Task name (CamelCase) -> ``module:Class`` entry point (a view of :data:`TASK_TABLE`).
+TASKS: dict[str, str] = {name: task.entry_point for name, task in TASK_TABLE.items()}
 #: The gymnasium ids of all tasks.
 ENV_IDS: tuple[str, ...] = tuple(f"symvd/{name}-v0" for name in TASKS)
 #: Default episode limit of the registered ids (gymnasium's TimeLimit; the reference uses 100).
@@ -47,6 +123,25 @@ def env_id(task_name: str) -> str:
     return f"symvd/{name}-v0"
 
 
+def find_task(env: Any) -> Task | None:
+    """The package task that ``env`` (a gymnasium env or an SB3 ``VecEnv``, wrapped or not) runs, or ``None``.
+
+    Read from the gymnasium spec id (``symvd/<Name>-v0``) or, for envs built from the class directly, from the
+    env class's ``task_name``; a ``VecEnv`` is asked about its first sub-env (all run the same task).
+    """
+    if hasattr(env, "get_attr"):  # a VecEnv: get_attr reaches through the wrappers of each sub-env
+        spec = env.get_attr("spec", indices=[0])[0]
+        names = env.get_attr("task_name", indices=[0]) if env.has_attr("task_name") else [None]
+        task_name = names[0]
+    else:
+        spec, task_name = getattr(env, "spec", None), getattr(getattr(env, "unwrapped", env), "task_name", None)
+    spec_id = getattr(spec, "id", None)
+    for task in TASK_TABLE.values():
+        if spec_id == task.id or task_name == task.key:
+            return task
+    return None
+
+
 def make_env(task_name: str, **kwargs) -> gym.Env:
     """``gym.make`` of a task by name; kwargs go to ``gym.make`` (e.g. ``obs_size``, ``max_episode_steps``)."""
     return gym.make(env_id(task_name), **kwargs)
@@ -57,10 +152,14 @@ register_envs()
 __all__ = [
     "ENV_IDS",
     "TASKS",
+    "TASK_TABLE",
+    "UNCALIBRATED_TEACHER",
+    "Task",
     "WORKSPACE",
     "WORKSPACE_CENTRE",
     "ManipulationEnv",
     "env_id",
+    "find_task",
     "make_env",
     "register_envs",
     "rotate_points",

@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from sb3_symvd.envs import TASK_TABLE
 from sb3_symvd.experiments.networks import PlainCnnExtractor
 from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS
 
@@ -52,27 +53,9 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     "adaptive": ("naive", "naive_constant"),  # Fig. "adaptive_results": adaptive vs constant lambda on plain SAC
 }
 
-#: Task name -> Gymnasium id (registered by ``sb3_symvd.envs``).
-TASKS: dict[str, str] = {
-    "block_reaching": "symvd/BlockReaching-v0",
-    "block_pulling": "symvd/BlockPulling-v0",
-    "block_pushing": "symvd/BlockPushing-v0",
-    "block_stacking": "symvd/BlockStacking-v0",
-    "drawer_opening": "symvd/DrawerOpening-v0",
-    "block_in_bowl": "symvd/BlockInBowl-v0",
-    "object_picking": "symvd/ObjectPicking-v0",
-}
-
-#: Teacher reward of the paper's lightweight teachers (Appendix table), for reference next to measured ones.
-PAPER_TEACHER_REWARD: dict[str, float] = {
-    "block_pulling": 0.287,
-    "drawer_opening": 0.441,
-    "block_reaching": 0.460,
-    "block_stacking": 0.660,
-    "object_picking": 0.493,
-    "block_pushing": 0.475,
-    "block_in_bowl": 0.514,
-}
+#: Task name -> Gymnasium id, paper teacher reward (Appendix table): views of ``sb3_symvd.envs.TASK_TABLE``.
+TASKS: dict[str, str] = {task.key: task.id for task in TASK_TABLE.values()}
+PAPER_TEACHER_REWARD: dict[str, float] = {task.key: task.paper_teacher_reward for task in TASK_TABLE.values()}
 
 
 @dataclass(frozen=True)
@@ -142,15 +125,12 @@ SAC_KWARGS: dict[str, Any] = {
     "n_demo_episodes": 100,
 }
 
-#: Imperfect planner teachers of average reward ~0.4 (episodes of at most 50 steps): the planner with an
-#: orientation-dependent lateral planar bias (``ImperfectTeacher``, ``bias_mode="orientation"``), i.e. a
-#: direction-specific, symmetry-breaking error, the failure mode SymVD targets. Measured with
-#: ``sb3_symvd.teachers.evaluate_teacher`` over 50 seeded episodes (see README); the runs re-measure them on their own
-#: 100 demonstration episodes (``teacher_reward`` in the CSV). Other tasks: calibrate with
-#: ``sb3_symvd.teachers.calibrate`` and pass ``--set teachers.<task>='{...}'``.
+#: The calibrated imperfect teachers of ``sb3_symvd.envs.TASK_TABLE`` (a symmetry-breaking, orientation-dependent
+#: planar bias, ~0.4 at calibration); the runs re-measure them on their own demonstration episodes
+#: (``teacher_reward`` in the CSV). Other tasks: calibrate with ``sb3_symvd.teachers.calibrate`` and pass
+#: ``--set teachers.<task>='{...}'``.
 CALIBRATED_TEACHERS: dict[str, dict[str, Any]] = {
-    "block_reaching": {"kind": "imperfect_planner", "bias": [0.0, 1.0], "bias_mode": "orientation", "bias_scale": 2.55},
-    "block_pulling": {"kind": "imperfect_planner", "bias": [0.0, 1.0], "bias_mode": "orientation", "bias_scale": 0.7},
+    task.key: task.default_teacher for task in TASK_TABLE.values() if task.calibrated_teacher is not None
 }
 
 

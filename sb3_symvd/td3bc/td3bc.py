@@ -14,10 +14,9 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3.policies import CnnPolicy
 from torch.nn import functional as F
 
+from sb3_symvd.common.distillation import distillation_loss
+from sb3_symvd.common.teaching import TeacherArg, TeachingMixin, image_buffer_defaults
 from sb3_symvd.drqfd.policies import DrQEncoder
-from sb3_symvd.symvd_sac.symvd_sac import distillation_loss
-from sb3_symvd.teachers.base import Teacher
-from sb3_symvd.teachers.demos import DemonstrationPrefillMixin, image_buffer_defaults
 
 
 class TD3BCCnnPolicy(CnnPolicy):
@@ -29,14 +28,16 @@ class TD3BCCnnPolicy(CnnPolicy):
         )
 
 
-class TD3BC(DemonstrationPrefillMixin, TD3):
+class TD3BC(TeachingMixin, TD3):
     """TD3 with the actor loss ``-lambda mean Q1(s, pi(s)) + mean_demo ||pi(s) - a||^2``, ``lambda = alpha / mean|Q|``.
 
     ``lambda`` is computed on each batch and detached (the paper's ``alpha = 2.5``). The Q term uses the whole
     batch (demonstrations and the agent's own transitions); the BC term uses its demonstration rows (``a`` = the
     demonstrator's action, both in [-1, 1], summed over action dims). Critic updates are TD3's.
 
-    :param demo_teacher: the demonstrator (a ``Teacher`` or a ``make_teacher`` spec; default the planner).
+    :param demo_teacher: the demonstrator (a ``Teacher`` or a ``make_teacher`` spec; default the exact planner;
+        ``None``: the task's default teacher, see :class:`~sb3_symvd.common.teaching.TeachingMixin`), kept as
+        ``teacher``; its measured reward is ``teacher_reward``.
     :param n_demo_episodes: demonstration episodes stored before learning (paper: 500+).
     :param alpha: TD3+BC's ``alpha``.
     :param exploration_std: std of the Gaussian exploration noise when no ``action_noise`` is given.
@@ -49,14 +50,15 @@ class TD3BC(DemonstrationPrefillMixin, TD3):
         self,
         policy: str | type[BasePolicy],
         env: GymEnv | str,
-        demo_teacher: Teacher | str | dict[str, Any] | None = "planner",
+        demo_teacher: TeacherArg = "planner",
         n_demo_episodes: int = 500,
         alpha: float = 2.5,
         exploration_std: float = 0.1,
         action_noise: ActionNoise | None = None,
         **kwargs: Any,
     ):
-        self.demo_teacher, self.n_demo_episodes, self.alpha = demo_teacher, n_demo_episodes, alpha
+        self._init_teaching(demo_teacher, n_demo_episodes)
+        self.alpha = alpha
         self.exploration_std = exploration_std
         super().__init__(policy, env, action_noise=action_noise, **image_buffer_defaults(kwargs))
 

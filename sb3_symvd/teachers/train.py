@@ -5,8 +5,9 @@ The paper stops its teachers at an average reward of 0.4. Training uses SB3's ``
 ``n_eval_episodes``; when that mean reaches ``threshold`` it is confirmed over ``n_final_episodes`` (100) seeded
 episodes (a 10- or 20-episode mean is too noisy to stop on), and training stops if the confirmation also reaches
 the threshold (or at ``total_timesteps``). The last 100-episode measurement (the confirmation, or one made after
-the last step) is stored on the model (``teacher_reward``) and, with the run's settings, in the sidecar
-``<model>.teacher.json`` that ``PolicyTeacher`` reads.
+the last step) is the result's ``teacher_reward`` and, with the run's settings, goes into the sidecar
+``<model>.teacher.json`` that ``PolicyTeacher`` reads (``demo_reward`` there is the demonstrator's reward, the
+model's ``teacher_reward``).
 """
 
 from __future__ import annotations
@@ -122,7 +123,6 @@ def train_learned_teacher(
         final = stop.confirmations[-1][1]
     else:
         final = evaluate_teacher(PolicyTeacher(model), final_env(), n_final_episodes, progress_bar=progress_bar)
-    model.teacher_reward = final.mean_reward
     result = TeacherTrainingResult(
         algo=algo,
         env_id=env_id if isinstance(env_id, str) else getattr(env_id, "__name__", str(env_id)),
@@ -134,7 +134,7 @@ def train_learned_teacher(
         teacher_reward=final.mean_reward,
         teacher_reward_std_error=final.std_error,
         n_final_episodes=n_final_episodes,
-        demo_reward=getattr(model, "demo_reward", None),
+        demo_reward=getattr(model, "teacher_reward", None),
         n_demo_episodes=getattr(model, "n_demo_episodes", 0),
         wall_time_s=time.perf_counter() - start,
         model_path=None if save_path is None else str(Path(save_path).with_suffix(".zip")),

@@ -1,0 +1,327 @@
+"""Teacher labels and demonstrations for SB3 off-policy algorithms: one mixin shared by SymVDSAC, DrQ-fD and TD3+BC.
+
+:class:`TeachingMixin` (put it before the SB3 algorithm class) gives an algorithm a teacher
+(:class:`sb3_symvd.teachers.base.Teacher`) and
+
+* resolves it: a ``Teacher``, a ``make_teacher`` spec, or (``None``) the default teacher of the package task the
+  env runs (``sb3_symvd.envs.TASK_TABLE``); on any other env, one warning and no teacher (the algorithm is then its
+  plain SB3 self). A spec is saved with the model and resolved again by ``load``; an instance is not saved;
+* queries it once per transition, at collection time, on the env's current state ``s_t``; checks shape, finiteness
+  and range; scales the action with ``policy.scale_action`` (the units SB3's buffer stores); and stages it in a
+  teacher-labelled buffer (``sb3_symvd.common.buffers.TeacherLabelled``), which stores it with the row of ``s_t``;
+* before the first ``learn``, stores ``n_demo_episodes`` teacher-acted episodes (``is_demo=True``; they do not count
+  in ``num_timesteps``) and measures their mean return, ``teacher_reward``;
+* resets the teacher's per-env state whenever an episode ends or the env is reset.
+
+Subclasses choose whether the student's own transitions carry labels (:meth:`TeachingMixin._labels_online`) and may
+react to the measured ``teacher_reward`` (:meth:`TeachingMixin._on_demonstrations_collected`).
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.type_aliases import MaybeCallback
+
+from sb3_symvd.common.buffers import TeacherLabelled, TeacherReplayBuffer, teacher_buffer_class
+from sb3_symvd.teachers.base import Teacher
+
+TeacherArg = Teacher | str | dict[str, Any] | None
+
+# SB3's warning when a replay_buffer_class is set together with n_steps > 1 (the mixin sets both itself).
+_NSTEP_IGNORED_WARNING = r"`n_steps=\d+` is ignored because a custom `replay_buffer_class`"
+# SB3's warning before it marks the last row of every env as terminal; the mixin undoes that mark (see _setup_learn).
+_TRUNCATION_WARNING = r"The last trajectory in the replay buffer will be truncated"
+
+
+def image_buffer_defaults(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Off-policy keyword arguments with the learned teachers' image defaults filled in: a 50k
+    ``TeacherReplayBuffer`` storing each frame once in float16, learning from the first step (demos are stored)."""
+    buffer_kwargs = {"obs_storage": "float16", **(kwargs.pop("replay_buffer_kwargs", None) or {})}
+    defaults = {"buffer_size": 50_000, "learning_starts": 0, "optimize_memory_usage": True}
+    return {**defaults, "replay_buffer_class": TeacherReplayBuffer, **kwargs, "replay_buffer_kwargs": buffer_kwargs}
+
+
+class TeachingMixin:
+    """Teacher labels and demonstrations for an SB3 off-policy algorithm (see the module docstring).
+
+    The algorithm's ``__init__`` calls :meth:`_init_teaching` before ``super().__init__``.
+
+    Attributes: ``teacher`` (the resolved ``Teacher`` or ``None``), ``teacher_spec`` (its spec, saved),
+    ``teacher_source`` (``"argument"``, ``"task"`` for a task's default teacher, ``"none"``; ``None`` until
+    resolved), ``teacher_reward`` (mean return of the demonstrations), ``demos_collected``.
+    """
+
+    def _init_teaching(self, teacher: TeacherArg, n_demo_episodes: int) -> None:
+        """Set the teaching state (before SB3's ``__init__``, which may already call ``_setup_model``)."""
+        if n_demo_episodes < 0:
+            raise ValueError(f"n_demo_episodes must be >= 0, got {n_demo_episodes}")
+        self.teacher: Teacher | None = teacher if isinstance(teacher, Teacher) else None
+        self.teacher_spec: str | dict[str, Any] | None = None if isinstance(teacher, Teacher) else teacher
+        self.teacher_source: str | None = None if teacher is None else "argument"
+        self.n_demo_episodes = n_demo_episodes
+        self.teacher_reward: float | None = None
+        self.demos_collected = False
+        self._collecting_demos = False
+        self._demo_steps = 0
+        self._pending_teacher_actions: np.ndarray | None = None
+
+    # ------------------------------------------------------------------------------------------------ hooks
+    def _labels_online(self) -> bool:
+        """Whether the student's own transitions carry teacher labels (demonstrations always do)."""
+        return False
+
+    def _on_demonstrations_collected(self) -> None:
+        """Called once ``teacher_reward`` is measured."""
+
+    # ------------------------------------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        """Resolve the teacher; with one and no ``replay_buffer_class``, use the teacher-labelled buffer for the
+        observation space and ``n_steps``; then SB3's setup."""
+        self._resolve_teacher()
+        chose_buffer = self.teacher is not None and self.replay_buffer_class is None
+        if chose_buffer:
+            self.replay_buffer_class = teacher_buffer_class(self.observation_space, self.n_steps)
+            if self.n_steps > 1:  # what SB3 does for its own NStepReplayBuffer
+                self.replay_buffer_kwargs.update({"n_steps": self.n_steps, "gamma": self.gamma})
+        with warnings.catch_warnings():
+            if chose_buffer:
+                warnings.filterwarnings("ignore", message=_NSTEP_IGNORED_WARNING)
+            super()._setup_model()  # type: ignore[misc]
+        needs_labels = self.n_demo_episodes > 0 or self._labels_online()
+        if self.teacher is not None and needs_labels and not isinstance(self.replay_buffer, TeacherLabelled):
+            raise TypeError(
+                f"a teacher needs a teacher-labelled replay buffer (sb3_symvd.common.buffers, e.g. "
+                f"TeacherReplayBuffer); got replay_buffer_class={type(self.replay_buffer).__name__}"
+            )
+
+    def _resolve_teacher(self) -> None:
+        """``teacher`` from ``teacher_spec`` or, with neither given, the default teacher of the env's task."""
+        if self.teacher is not None and not isinstance(self.teacher, Teacher):  # a spec passed to load(teacher=...)
+            self.teacher_spec, self.teacher, self.teacher_source = self.teacher, None, "argument"
+        if self.teacher is None and self.teacher_source is None:
+            self._use_task_teacher()
+        if self.teacher is None and self.teacher_spec is not None:
+            from sb3_symvd.teachers.registry import make_teacher  # noqa: PLC0415 (teachers import the algorithms)
+
+            self.teacher = make_teacher(self.teacher_spec, env=self.env)
+
+    def _use_task_teacher(self) -> None:
+        """Take the default teacher spec of the package task ``env`` runs; warn once and go without on other envs."""
+        from sb3_symvd.envs import TASK_TABLE, find_task  # noqa: PLC0415 (keeps pybullet out of the core's import)
+
+        task = None if self.env is None else find_task(self.env)
+        if task is None:
+            self.teacher_source = "none"
+            where = "no env" if self.env is None else f"the env {_env_name(self.env)!r}"
+            warnings.warn(
+                f"{type(self).__name__}: no teacher given and {where} is not one of this package's tasks "
+                f"({', '.join(t.id for t in TASK_TABLE.values())}): training without a teacher, as plain "
+                f"{_sb3_base_name(self)} (no demonstrations, no distillation, train/lambda = 0). "
+                "Pass teacher=... (a sb3_symvd Teacher or a spec such as 'planner') to distill.",
+                stacklevel=4,
+            )
+            return
+        self.teacher_spec, self.teacher_source = task.default_teacher, "task"
+        if self.verbose >= 1:
+            kind = "calibrated teacher" if task.calibrated_teacher is not None else "uncalibrated imperfect planner"
+            print(f"{type(self).__name__}: using {task.name}'s default teacher ({kind}): {self.teacher_spec}")
+
+    @property
+    def teacher_description(self) -> str:
+        """What the logs call the teacher: its spec as JSON (or its repr), and where it came from."""
+        if self.teacher is None:
+            return "none"
+        name = json.dumps(self.teacher_spec) if self.teacher_spec is not None else repr(self.teacher)
+        return f"{name} (task default)" if self.teacher_source == "task" else name
+
+    # ------------------------------------------------------------------------------------------ collection
+    def _needs_labels(self) -> bool:
+        return self.teacher is not None and (self._collecting_demos or self._labels_online())
+
+    def _query_teacher(self) -> np.ndarray:
+        """The teacher's actions for the env's current states, checked, in action-space units ``(n_envs, d)``."""
+        assert self.teacher is not None and self.env is not None
+        actions = np.asarray(self.teacher.act(self.env, self._last_obs), dtype=np.float32)
+        step = self._demo_steps if self._collecting_demos else self.num_timesteps
+        where = f"teacher {self.teacher!r} at {'demonstration' if self._collecting_demos else 'training'} step {step}"
+        expected = (self.n_envs, *self.action_space.shape)
+        if actions.shape != expected and actions.size == np.prod(expected):
+            actions = actions.reshape(expected)
+        if actions.shape != expected:
+            raise ValueError(f"{where} returned actions of shape {actions.shape}, expected {expected}")
+        if not np.all(np.isfinite(actions)):
+            raise ValueError(f"{where} returned non-finite actions {actions.tolist()}")
+        assert isinstance(self.action_space, spaces.Box)
+        low, high = self.action_space.low, self.action_space.high
+        if np.any(actions < low - 1e-5) or np.any(actions > high + 1e-5):
+            raise ValueError(
+                f"{where} returned actions {actions.tolist()} outside the action space [{low.tolist()}, "
+                f"{high.tolist()}] (teachers return env units; clip or rescale them)"
+            )
+        return np.clip(actions, low, high)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """SB3's exploration action (the teacher's during demonstrations); also labels the current state."""
+        teacher_actions = self._query_teacher() if self._needs_labels() else None
+        self._pending_teacher_actions = None if teacher_actions is None else self.policy.scale_action(teacher_actions)
+        if self._collecting_demos:
+            assert teacher_actions is not None and self._pending_teacher_actions is not None
+            return teacher_actions, self._pending_teacher_actions
+        return super()._sample_action(learning_starts, action_noise, n_envs)  # type: ignore[misc]
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """SB3's storage, with the teacher label of the stored observation ``s_t``; resets the teacher's per-env
+        state for the envs whose episode ended."""
+        if isinstance(replay_buffer, TeacherLabelled):
+            replay_buffer.stage_labels(self._pending_teacher_actions, is_demo=self._collecting_demos)
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)  # type: ignore[misc]
+        if self.teacher is not None and np.any(dones):
+            self.teacher.reset(np.flatnonzero(dones))
+
+    # ---------------------------------------------------------------------------------------- demonstrations
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        """SB3's setup; then the demonstrations, if not collected yet.
+
+        SB3 resets the env when ``reset_num_timesteps`` (or on the first call). A teacher-labelled buffer then keeps
+        the true next observation of each env's last row (``end_segments``), so the row stays a valid transition.
+        With ``optimize_memory_usage`` SB3 would also mark those rows as terminal (``OffPolicyAlgorithm._setup_learn``
+        sets ``replay_buffer.dones[pos - 1] = True`` for every env, its fix for losing that observation), which
+        would wrongly cut the bootstrap of episodes that did not end: the flags are restored here.
+        """
+        env_reset = reset_num_timesteps or self._last_obs is None  # what BaseAlgorithm._setup_learn decides
+        buffer = self.replay_buffer
+        kept_next_obs = env_reset and isinstance(buffer, TeacherLabelled) and (buffer.full or buffer.pos > 0)
+        if kept_next_obs:
+            buffer.end_segments()
+            last = (buffer.pos - 1) % buffer.buffer_size
+            last_dones = buffer.dones[last].copy()
+        with warnings.catch_warnings():
+            if kept_next_obs:
+                warnings.filterwarnings("ignore", message=_TRUNCATION_WARNING)
+            total_timesteps, callback = super()._setup_learn(  # type: ignore[misc]
+                total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+            )
+        if kept_next_obs:
+            buffer.dones[last] = last_dones
+        if self.teacher is not None:
+            if env_reset:
+                self.teacher.reset(np.arange(self.n_envs))
+            self.logger.record("teacher/spec", self.teacher_description, exclude="stdout")
+            if not self.demos_collected and self.n_demo_episodes > 0:
+                self.collect_demonstrations(self.n_demo_episodes, progress_bar=progress_bar)
+        return total_timesteps, callback
+
+    def collect_demonstrations(self, n_episodes: int, progress_bar: bool = False) -> float:
+        """Store ``n_episodes`` teacher-acted episodes (``is_demo=True``) and measure ``teacher_reward``.
+
+        Counts whole episodes; with several envs the episodes still running when the count is reached are stored
+        but not counted. A return is the sum of the env's original (un-normalised) rewards. Afterwards the
+        buffer's segments are ended, the env and the teacher are reset, ``num_timesteps`` is untouched. Requires an
+        env that was reset (``learn`` calls this itself).
+        """
+        assert self.env is not None and self.teacher is not None and self._last_obs is not None
+        env, returns = self.env, []
+        running = np.zeros(env.num_envs)
+        bar = _progress_bar(n_episodes, f"demonstrations of {self.teacher!r}") if progress_bar else None
+        self._collecting_demos, self._demo_steps = True, 0
+        try:
+            while len(returns) < n_episodes:
+                actions, buffer_actions = self._sample_action(0, None, env.num_envs)
+                new_obs, rewards, dones, infos = env.step(actions)
+                vec_normalize = self._vec_normalize_env
+                running += rewards if vec_normalize is None else vec_normalize.get_original_reward()
+                self._demo_steps += env.num_envs
+                self._store_transition(self.replay_buffer, buffer_actions, new_obs, rewards, dones, infos)
+                for idx in np.flatnonzero(dones):
+                    returns.append(float(running[idx]))
+                    running[idx] = 0.0
+                    if bar is not None:
+                        bar.update(1)
+        finally:
+            self._collecting_demos = False
+            if bar is not None:
+                bar.close()
+        self._restart_episodes()
+        self.teacher_reward = float(np.mean(returns))
+        self.demos_collected = True
+        self._on_demonstrations_collected()
+        self.logger.record("rollout/teacher_reward", self.teacher_reward)
+        if self.verbose >= 1:
+            print(
+                f"Teacher {self.teacher!r}: mean reward {self.teacher_reward:.3f} over {len(returns)} demonstration "
+                f"episodes ({self._demo_steps} steps)"
+            )
+        return self.teacher_reward
+
+    def _restart_episodes(self) -> None:
+        """End the buffer's segments and reset the env and the teacher (fresh episodes for the student)."""
+        assert self.env is not None and self.teacher is not None
+        if isinstance(self.replay_buffer, TeacherLabelled):
+            self.replay_buffer.end_segments()
+        self._last_obs = self.env.reset()
+        self._last_episode_starts = np.ones((self.env.num_envs,), dtype=bool)
+        if self._vec_normalize_env is not None:
+            self._last_original_obs = self._vec_normalize_env.get_original_obs()
+        self.teacher.reset(np.arange(self.env.num_envs))
+
+    def dump_logs(self, *args: Any, **kwargs: Any) -> None:
+        if self.teacher_reward is not None:
+            self.logger.record("rollout/teacher_reward", self.teacher_reward)
+        super().dump_logs(*args, **kwargs)  # type: ignore[misc]
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "teacher", "_pending_teacher_actions"]  # type: ignore[misc]
+
+
+def _env_name(env: Any) -> str:
+    """The gymnasium id of a (vectorised) env's first sub-env, else the class name of its unwrapped env."""
+    spec = env.get_attr("spec", indices=[0])[0] if hasattr(env, "get_attr") else getattr(env, "spec", None)
+    if spec is not None:
+        return spec.id
+    first = env.envs[0] if hasattr(env, "envs") else env  # DummyVecEnv keeps its envs in process
+    return type(getattr(first, "unwrapped", first)).__name__
+
+
+def _sb3_base_name(model: Any) -> str:
+    """The SB3 algorithm a model falls back to (``SAC``, ``TD3``)."""
+    for cls in type(model).__mro__:
+        if cls.__module__.startswith("stable_baselines3."):
+            return cls.__name__
+    return type(model).__name__
+
+
+def _progress_bar(total: int, desc: str) -> Any:
+    """A rich tqdm bar of whole episodes, like SB3's ``ProgressBarCallback`` (plain tqdm when rich is missing)."""
+    try:
+        from tqdm import TqdmExperimentalWarning  # noqa: PLC0415
+        from tqdm.rich import tqdm  # noqa: PLC0415
+
+        warnings.filterwarnings("ignore", category=TqdmExperimentalWarning)
+    except ImportError:
+        from tqdm import tqdm  # noqa: PLC0415
+    return tqdm(total=total, desc=desc, unit="episodes")
