@@ -1,4 +1,8 @@
-"""The PD controller of lambda: exact sequences, clipping, both sign readings, callbacks, save/load resume."""
+"""The PD controller of lambda: its behaviour on scripted measurement sequences (with the defaults and over the
+whole zoo search space), the exact update, both sign readings, save/load, and the callback that feeds it."""
+
+import itertools
+import pickle
 
 import numpy as np
 import pytest
@@ -7,41 +11,85 @@ from stable_baselines3.common.env_util import make_vec_env
 from toy_env import BiasedTeacher, ToyReachGraspEnv
 
 from sb3_symvd import SymVDSAC
-from sb3_symvd.symvd_sac.lambda_controller import PDLambdaController
+from sb3_symvd.symvd_sac.lambda_controller import STATE_VERSION, PDLambdaController
+from sb3_symvd.zoo.sampler import PDSearchSpace
+
+TEACHER = 0.6
+TARGET = 1.05 * TEACHER  # the paper's R_target
 
 
-def test_exact_sequence_with_clipping():
-    ctrl = PDLambdaController(lambda_init=0.5, lambda_max=1.0, kp=0.01, kd=0.02, target_reward=1.0, ema_factor=0.5)
-    # (reward, n_steps) -> expected (R_avg, lambda), computed by hand from the update rule
+def _run(ctrl: PDLambdaController, measurements: list[float]) -> list[float]:
+    return [ctrl.update(r) for r in measurements]
+
+
+def _paper_corners() -> list[dict[str, float]]:
+    """Every corner of the paper-sign search space of ``python -m sb3_symvd.zoo optimize``."""
+    space = PDSearchSpace()
+    ranges = {name: getattr(space, name) for name in ("kp", "kd", "lambda_max", "ema_factor")}
+    return [dict(zip(ranges, corner)) for corner in itertools.product(*((r.low, r.high) for r in ranges.values()))]
+
+
+SETTINGS = [{}, *_paper_corners()]  # {} = the defaults
+
+
+@pytest.mark.parametrize("settings", SETTINGS, ids=lambda s: "defaults" if not s else "corner")
+def test_student_steadily_above_target_halves_lambda_within_10_measurements(settings):
+    ctrl = PDLambdaController(target_reward=TARGET, **settings)
+    assert min(_run(ctrl, [1.0] * 10)) <= 0.5
+
+
+@pytest.mark.parametrize("settings", SETTINGS, ids=lambda s: "defaults" if not s else "corner")
+def test_student_steadily_below_target_keeps_lambda_high(settings):
+    ctrl = PDLambdaController(target_reward=TARGET, **settings)
+    assert min(_run(ctrl, [0.0, 0.2, 0.4, 0.3, 0.5] * 4)) >= 0.9
+
+
+@pytest.mark.parametrize("settings", SETTINGS, ids=lambda s: "defaults" if not s else "corner")
+def test_sudden_drop_below_the_running_average_raises_lambda(settings):
+    ctrl = PDLambdaController(target_reward=TARGET, **settings)
+    before = _run(ctrl, [1.0] * 3)[-1]
+    assert ctrl.update(0.0) > before
+
+
+def test_defaults_moderate_drop_raises_lambda():
+    ctrl = PDLambdaController(target_reward=TARGET)
+    before = _run(ctrl, [0.9] * 4)[-1]
+    assert ctrl.update(0.5) > before
+
+
+def test_exact_sequence_with_clipping_and_previous_average():
+    ctrl = PDLambdaController(lambda_init=0.5, lambda_max=2.0, kp=0.1, kd=0.2, target_reward=1.0, ema_factor=0.5)
+    # reward -> expected (lambda, R_avg after), by hand: delta = 2 * (0.1 (1 - R_avg_prev) + 0.2 max(0, R_avg_prev - r))
     script = [
-        ((0.2, 1), (0.2, 0.508)),  # first measurement: avg = 0.2; +0.01*0.8
-        ((0.6, 2), (0.4, 0.520)),  # avg 0.4; 2*(0.01*0.6 + 0.02*0)
-        ((0.0, 1), (0.2, 0.532)),  # avg 0.2; 0.01*0.8 + 0.02*0.2
-        ((0.0, 100), (0.1, 1.0)),  # +100*(0.009 + 0.002) = +1.1 -> clipped at lambda_max
-        ((3.0, 100), (1.55, 0.45)),  # 100*(0.01*(1 - 1.55)) = -0.55
-        ((5.0, 100), (3.275, 0.0)),  # -2.275 -> clipped at 0
+        (0.2, 0.66, 0.2),  # first measurement: R_avg_prev = 0.2 (itself), D = 0
+        (0.6, 0.82, 0.4),  # above the average: D = 0
+        (0.0, 1.10, 0.2),  # 2 (0.06 + 0.08)
+        (-4.0, 2.0, -1.9),  # 2 (0.08 + 0.84) = 1.84 -> clipped at lambda_max
+        (10.0, 2.0, 4.05),  # P still uses R_avg_prev = -1.9 (raises, clipped): the EMA is refreshed afterwards
+        (10.0, 1.39, 7.025),  # 2 * 0.1 * (1 - 4.05)
+        (10.0, 0.185, 8.5125),  # 2 * 0.1 * (1 - 7.025)
+        (10.0, 0.0, 9.25625),  # -1.5025 -> clipped at 0
     ]
-    for (reward, n_steps), (avg, lam) in script:
-        assert ctrl.update(reward, n_steps) == pytest.approx(lam, abs=1e-12)
+    for reward, lam, avg in script:
+        assert ctrl.update(reward) == pytest.approx(lam, abs=1e-12)
         assert ctrl.reward_avg == pytest.approx(avg, abs=1e-12)
     assert ctrl.n_updates == len(script)
 
 
 def test_sign_readings():
-    paper = PDLambdaController(lambda_init=0.5, kp=1e-2, kd=0.0, target_reward=1.0)
-    reference = PDLambdaController(lambda_init=0.5, kp=-1e-2, kd=0.0, target_reward=1.0)
-    for _ in range(5):
-        paper.update(0.2)
-        reference.update(0.2)
+    paper = PDLambdaController(lambda_init=0.5, kp=0.1, kd=0.0, target_reward=1.0)
+    reference = PDLambdaController(lambda_init=0.5, kp=-0.1, kd=0.0, target_reward=1.0)
+    _run(paper, [0.2] * 3)
+    _run(reference, [0.2] * 3)
     assert paper.lam > 0.5 > reference.lam  # below target: the paper raises lambda, adaptive_bc lowers it
 
 
-def test_state_dict_roundtrip_and_bad_input():
-    ctrl = PDLambdaController(kp=0.1, target_reward=1.0)
-    ctrl.update(0.3, 2)
+def test_state_dict_roundtrip_pickle_and_bad_input():
+    ctrl = PDLambdaController(target_reward=1.0)
+    ctrl.update(0.3)
     clone = PDLambdaController()
     clone.load_state_dict(ctrl.state_dict())
-    assert clone == ctrl
+    assert clone == ctrl == pickle.loads(pickle.dumps(ctrl))
     assert clone.update(0.7) == ctrl.update(0.7)
     with pytest.raises(RuntimeError, match="target_reward"):
         PDLambdaController().update(0.5)
@@ -49,6 +97,20 @@ def test_state_dict_roundtrip_and_bad_input():
         ctrl.update(float("nan"))
     with pytest.raises(ValueError, match="lambda_init"):
         PDLambdaController(lambda_init=2.0, lambda_max=1.0)
+    with pytest.raises(ValueError, match="kd must be >= 0"):
+        PDLambdaController(kd=-1.0)
+    with pytest.raises(ValueError, match=r"lacks \['n_updates'\]"):
+        clone.load_state_dict({k: v for k, v in ctrl.state_dict().items() if k != "n_updates"})
+
+
+def test_old_per_step_state_fails_clearly():
+    """A controller pickled before version 2 (gains per env step, no ``version``) does not load silently."""
+    old = {k: v for k, v in PDLambdaController(kp=3e-5, kd=1e-4).state_dict().items() if k != "version"}
+    blank = PDLambdaController.__new__(PDLambdaController)
+    with pytest.raises(ValueError, match=rf"version 1 \(gains per env step.*expected version {STATE_VERSION}"):
+        blank.__setstate__(old)
+    with pytest.raises(ValueError, match="custom_objects"):
+        PDLambdaController().load_state_dict(old)
 
 
 def _model(**kwargs):
@@ -58,35 +120,31 @@ def _model(**kwargs):
     return SymVDSAC("MlpPolicy", env, teacher=BiasedTeacher(), policy_kwargs=dict(net_arch=[16]), **defaults)
 
 
-def test_episode_updates_follow_the_training_episodes():
-    model = _model(kp=-1e-2, kd=0.0, target_reward=0.5)
-    model.learn(60)  # episodes last at most 12 steps -> at least 2 * 60 / 12 / 2 finished episodes
+def test_episode_windows_feed_the_controller():
+    model = _model(kp=-0.1, kd=0.0, target_reward=0.5, lambda_window=3)
+    model.learn(60)  # episodes last at most 8 steps -> at least 2 * 60 / 8 / 2 finished episodes
     ctrl = model.lambda_controller
-    assert ctrl.n_updates == model._episode_num >= 4
+    assert model._episode_num >= 6 and ctrl.n_updates == model._episode_num // 3
     assert ctrl.lam < 1.0  # the reference sign lowers lambda while the student is below the target
 
 
 def test_eval_updates_follow_an_eval_callback_and_resume_after_load(tmp_path):
-    model = _model(lambda_update="eval", kp=1e-3, target_reward=0.9, lambda_init=0.2)
+    model = _model(lambda_update="eval", kp=0.1, kd=0.2, ema_factor=0.5, target_reward=0.9, lambda_init=0.2)
     eval_env = make_vec_env(ToyReachGraspEnv, n_envs=1, seed=1)
     evaluation = EvalCallback(eval_env, eval_freq=10, n_eval_episodes=2, verbose=0, log_path=str(tmp_path))
     model.learn(40, callback=[evaluation])  # 40 steps with 2 envs = 20 calls -> 2 evaluations
     ctrl = model.lambda_controller
     assert ctrl.n_updates == len(evaluation.evaluations_results) == 2
-    # R_avg follows the evaluation means (EMA 0.05 after the first)
-    means = [float(np.mean(r)) for r in evaluation.evaluations_results]
-    assert ctrl.reward_avg == pytest.approx(0.95 * means[0] + 0.05 * means[1])
-    assert ctrl.lam == pytest.approx(
-        float(np.clip(0.2 + 20 * 1e-3 * (0.9 - means[0]), 0, 1))
-        + 20 * (1e-3 * (0.9 - ctrl.reward_avg) + 1e-4 * max(0.0, ctrl.reward_avg - means[1]))
-    )
-    lam = ctrl.lam
-    assert lam != 0.2
+    first, second = (float(np.mean(r)) for r in evaluation.evaluations_results)
+    lam = float(np.clip(0.2 + 0.1 * (0.9 - first), 0, 1))
+    lam = float(np.clip(lam + 0.1 * (0.9 - first) + 0.2 * max(0.0, first - second), 0, 1))
+    assert ctrl.reward_avg == pytest.approx(0.5 * first + 0.5 * second)
+    assert ctrl.lam == pytest.approx(lam) and lam != 0.2
     model.save(tmp_path / "m.zip")
     loaded = SymVDSAC.load(tmp_path / "m.zip", env=model.get_env(), teacher=BiasedTeacher())
     assert loaded.lambda_ == lam and loaded.lambda_controller == ctrl and loaded.demos_collected
     loaded.learn(20, callback=[EvalCallback(eval_env, eval_freq=10, n_eval_episodes=2)], reset_num_timesteps=False)
-    assert loaded.lambda_controller.n_updates == 3 and loaded.lambda_ != 1.0
+    assert loaded.lambda_controller.n_updates == 3
 
 
 def test_eval_mode_needs_an_evaluation():
@@ -101,11 +159,11 @@ def test_eval_mode_with_its_own_eval_env():
         target_reward=0.5,
         eval_freq=5,
         n_eval_episodes=1,
-        kp=0.01,
+        kp=0.1,
         lambda_init=0.0,
         lambda_eval_env=make_vec_env(ToyReachGraspEnv, n_envs=1, seed=3),
     )
-    model.learn(20)  # 10 calls -> 2 evaluations, each covering 10 env steps
+    model.learn(20)  # 10 calls -> 2 evaluations
     assert model.lambda_controller.n_updates == 2
     assert model.lambda_ > 0.0
 

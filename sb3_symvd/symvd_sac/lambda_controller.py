@@ -1,25 +1,35 @@
 """Schedules of the distillation weight lambda_t and the callback that drives them.
 
-PD controller (paper, eq. ``adaptive``), for each new reward measurement ``R_current`` covering ``n`` env steps::
+PD controller (paper, eq. ``adaptive``), once per reward *measurement* ``R_current``::
 
-    R_avg      <- R_current                                   (first measurement)
-    R_avg      <- (1 - ema_factor) * R_avg + ema_factor * R_current   (afterwards)
-    delta      =  n * ( K_P * (R_target - R_avg) + K_D * max(0, R_avg - R_current) )
-    lambda     <- clip(lambda + delta, 0, lambda_max)
+    delta   = lambda_max * ( K_P * (R_target - R_avg) + K_D * max(0, R_avg - R_current) )
+    lambda <- clip(lambda + delta, 0, lambda_max)
+    R_avg  <- (1 - ema_factor) * R_avg + ema_factor * R_current
 
-Two readings of the sign of K_P:
-    * paper (``K_P > 0``): while the student is below the target the weight rises (clipped at ``lambda_max``, and
-      ``lambda_0 = lambda_max = 1`` keeps it there); once the student exceeds the target it decays towards 0.
-    * adaptive_bc reference (Zhao et al. 2022, ``K_P < 0``, e.g. ``-3e-5``): the weight is lowered while the student
-      is below the target and raised above it; the D term raises it whenever the latest return drops below the
-      average.
-The step count ``n`` (the episode's length, or the env steps since the last evaluation) makes K_P and K_D rates
-per env step, so the same gains fit both update sources; the reference scales its per-episode update by the
-episode length the same way.
+``R_avg`` is the EMA of the *previous* measurements (the update runs before the EMA is refreshed, as in the
+reference, adaptive_bc of Zhao et al. 2022); the first measurement initialises it, so its D term is 0.
+
+Time scale. ``K_P`` and ``K_D`` are fractions of ``lambda_max`` per measurement per unit of reward: with
+``K_P = 0.2`` a student steadily 0.3 above the target lowers lambda by 6 % of its range per measurement. A
+measurement is the mean return of a window of ``window`` finished training episodes (``update="episode"``) or the
+mean of an evaluation (``update="eval"``), never a single binary return, so that the D term reacts to a real drop
+of the student's performance rather than to every failed episode.
+
+Two readings of the sign of K_P (``kp`` is signed):
+    * paper (``K_P > 0``, the default): "We initialize lambda_0 = 1 and gradually reduce lambda_t as the student
+      approaches the target performance." While the student is below the target the weight rises (clipped at
+      ``lambda_max``); once it exceeds the target it decays towards 0; a drop below the running average raises it.
+    * adaptive_bc reference (``K_P < 0``): the weight is lowered while the student is below the target and raised
+      above it; the D term still raises it on a drop.
+
+Saved models: the controller pickles as its :meth:`PDLambdaController.state_dict` (with ``version``). Controllers
+saved before version 2 used gains per env step (e.g. ``kp=3e-5``), which have no per-measurement equivalent, so
+loading them raises a ``ValueError`` that says how to pass a new controller with ``custom_objects``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -30,29 +40,37 @@ from stable_baselines3.common.vec_env import VecEnv
 
 LAMBDA_SCHEDULES = ("pd", "constant")
 LAMBDA_UPDATES = ("episode", "eval")
-#: Default gains (SymVDSAC, the zoo and the presets read them from here).
-DEFAULT_KP = 3e-5
-DEFAULT_KD = 1e-4
+#: Version of :meth:`PDLambdaController.state_dict` (2: gains per measurement, relative to lambda_max).
+STATE_VERSION = 2
+#: Default controller settings (SymVDSAC, the zoo and the presets read them from here). Chosen by the Optuna study
+#: in results/optuna/ (see README, "Adaptive lambda").
+DEFAULT_KP = 0.5
+DEFAULT_KD = 1.0
+DEFAULT_LAMBDA_MAX = 1.0
+DEFAULT_EMA_FACTOR = 0.25
+#: Finished training episodes per measurement of ``update="episode"``.
+DEFAULT_LAMBDA_WINDOW = 5
 
 
 @dataclass
 class PDLambdaController:
-    """The PD controller of the distillation weight (see the module docstring for the update and the signs).
+    """The PD controller of the distillation weight (see the module docstring for the update, units and signs).
 
-    :param lambda_init: ``lambda_0``.
-    :param lambda_max: upper clip bound.
-    :param kp: proportional gain per env step (either sign).
-    :param kd: derivative gain per env step.
+    :param lambda_init: ``lambda_0`` (paper: 1).
+    :param lambda_max: upper clip bound; the gains are fractions of it.
+    :param kp: proportional gain per measurement (fraction of ``lambda_max`` per unit of reward); > 0 is the paper's
+        sign, < 0 the adaptive_bc reference's.
+    :param kd: derivative gain per measurement (fraction of ``lambda_max`` per unit of reward drop), >= 0.
     :param target_reward: ``R_target``; ``None`` until set (``update`` refuses to run without it).
     :param ema_factor: weight of the newest measurement in ``R_avg``.
     """
 
     lambda_init: float = 1.0
-    lambda_max: float = 1.0
+    lambda_max: float = DEFAULT_LAMBDA_MAX
     kp: float = DEFAULT_KP
     kd: float = DEFAULT_KD
     target_reward: float | None = None
-    ema_factor: float = 0.05
+    ema_factor: float = DEFAULT_EMA_FACTOR
     lam: float | None = None
     reward_avg: float | None = None
     n_updates: int = 0
@@ -62,49 +80,74 @@ class PDLambdaController:
             raise ValueError(f"need 0 <= lambda_init <= lambda_max, got {self.lambda_init} and {self.lambda_max}")
         if not 0.0 < self.ema_factor <= 1.0:
             raise ValueError(f"ema_factor must be in (0, 1], got {self.ema_factor}")
+        if self.kd < 0:
+            raise ValueError(f"kd must be >= 0 (the D term only ever raises lambda on a drop), got {self.kd}")
         if self.lam is None:
             self.lam = float(self.lambda_init)
 
-    def update(self, reward_current: float, n_steps: int = 1) -> float:
-        """Feed one measurement (an episode return or an evaluation mean) covering ``n_steps``; returns lambda."""
+    def update(self, reward_current: float) -> float:
+        """Feed one measurement (a window mean of episode returns or an evaluation mean); returns the new lambda."""
         if self.target_reward is None:
             raise RuntimeError("PDLambdaController.update needs target_reward (set it or measure the teacher first)")
         if not np.isfinite(reward_current):
             raise ValueError(f"reward measurement must be finite, got {reward_current}")
+        reward_current = float(reward_current)
         if self.reward_avg is None:
-            self.reward_avg = float(reward_current)
-        else:
-            self.reward_avg = (1.0 - self.ema_factor) * self.reward_avg + self.ema_factor * float(reward_current)
-        delta = n_steps * (
-            self.kp * (self.target_reward - self.reward_avg) + self.kd * max(0.0, self.reward_avg - reward_current)
-        )
-        self.lam = float(np.clip(self.lam + delta, 0.0, self.lambda_max))
+            self.reward_avg = reward_current
+        proportional = self.kp * (self.target_reward - self.reward_avg)
+        derivative = self.kd * max(0.0, self.reward_avg - reward_current)
+        self.lam = float(np.clip(self.lam + self.lambda_max * (proportional + derivative), 0.0, self.lambda_max))
+        self.reward_avg = (1.0 - self.ema_factor) * self.reward_avg + self.ema_factor * reward_current
         self.n_updates += 1
         return self.lam
 
     def state_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {**asdict(self), "version": STATE_VERSION}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`; a state of another version or with other keys is a ``ValueError``."""
+        if state.get("version") != STATE_VERSION:
+            raise ValueError(
+                f"lambda controller state of version {state.get('version', 1)} (gains per env step: "
+                f"kp={state.get('kp')}, kd={state.get('kd')}), expected version {STATE_VERSION} (gains per "
+                "measurement, relative to lambda_max); the old gains have no per-measurement equivalent. Load it with "
+                "custom_objects={'lambda_controller': PDLambdaController(target_reward=..., ...)} to continue with a "
+                "new controller"
+            )
+        expected = {f.name for f in dataclasses.fields(self)} | {"version"}
+        if set(state) != expected:
+            raise ValueError(
+                f"lambda controller state has keys {sorted(set(state) - expected)} it should not and lacks "
+                f"{sorted(expected - set(state))}; expected exactly {sorted(expected)}"
+            )
         for key, value in state.items():
-            setattr(self, key, value)
+            if key != "version":
+                setattr(self, key, value)
+
+    # Pickling (SB3's save/load, deepcopy) goes through the versioned state dict.
+    def __getstate__(self) -> dict[str, Any]:
+        return self.state_dict()
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.load_state_dict(state)
 
 
 class LambdaCallback(BaseCallback):
     """Drives ``model.lambda_controller`` (a :class:`PDLambdaController`) during ``learn``.
 
-    ``update="episode"``: one update per finished training episode, from its return and length (reads the
-    ``Monitor`` ``"episode"`` info, else sums the rewards itself).
-    ``update="eval"``: one update per evaluation: every ``eval_freq`` calls (env steps per env) it runs
+    ``update="episode"``: one measurement per ``window`` finished training episodes (across all envs), their mean
+    return (read from the ``Monitor`` ``"episode"`` info, else summed here).
+    ``update="eval"``: one measurement per evaluation: every ``eval_freq`` calls (env steps per env) it runs
     ``evaluate_policy`` on ``eval_env`` when given; otherwise it follows the first ``EvalCallback`` of the run
     (rl-zoo3 adds one), reading its ``last_mean_reward`` right after each of its evaluations (this callback runs
     after the run's callbacks).
-    Logs ``train/lambda``, ``train/lambda_reward_avg``.
+    Logs ``train/lambda``, ``train/lambda_reward_avg`` and ``train/lambda_reward_current``.
     """
 
     def __init__(
         self,
         update: str = "episode",
+        window: int = DEFAULT_LAMBDA_WINDOW,
         eval_env: VecEnv | None = None,
         eval_freq: int = 500,
         n_eval_episodes: int = 10,
@@ -113,14 +156,16 @@ class LambdaCallback(BaseCallback):
         super().__init__(verbose)
         if update not in LAMBDA_UPDATES:
             raise ValueError(f"lambda_update must be one of {LAMBDA_UPDATES}, got {update!r}")
+        if window < 1:
+            raise ValueError(f"lambda_window must be >= 1 episode, got {window}")
         self.update = update
+        self.window = window
         self.eval_env = eval_env
         self.eval_freq = eval_freq
         self.n_eval_episodes = n_eval_episodes
         self._eval_callback: EvalCallback | None = None
-        self._steps_at_last_update = 0
+        self._finished_returns: list[float] = []
         self._episode_returns: np.ndarray | None = None
-        self._episode_lengths: np.ndarray | None = None
 
     def attach_eval_callback(self, callback: BaseCallback) -> None:
         """Remember the first ``EvalCallback`` in ``callback`` (searched through ``CallbackList``s)."""
@@ -129,10 +174,8 @@ class LambdaCallback(BaseCallback):
             self._eval_callback = found
 
     def _on_training_start(self) -> None:
-        self._steps_at_last_update = self.num_timesteps
-        n_envs = self.training_env.num_envs
-        self._episode_returns = np.zeros(n_envs)
-        self._episode_lengths = np.zeros(n_envs, dtype=np.int64)
+        self._episode_returns = np.zeros(self.training_env.num_envs)
+        self._finished_returns = []
         if self.update == "eval" and self.eval_env is None and self._eval_callback is None:
             raise ValueError(
                 "lambda_update='eval' needs an evaluation: pass lambda_eval_env=... to SymVDSAC or an "
@@ -151,32 +194,33 @@ class LambdaCallback(BaseCallback):
                 mean_reward, _ = evaluate_policy(
                     self.model, self.eval_env, n_eval_episodes=self.n_eval_episodes, deterministic=True
                 )
-                self._apply(float(mean_reward), self.num_timesteps - self._steps_at_last_update)
+                self._apply(float(mean_reward))
         else:
             evaluation = self._eval_callback
             assert evaluation is not None
             # This callback runs after the run's callbacks in the same step: an evaluation happened iff its
             # schedule fired (EvalCallback evaluates when ``n_calls % eval_freq == 0``).
             if evaluation.eval_freq > 0 and evaluation.n_calls > 0 and evaluation.n_calls % evaluation.eval_freq == 0:
-                self._apply(float(evaluation.last_mean_reward), self.num_timesteps - self._steps_at_last_update)
+                self._apply(float(evaluation.last_mean_reward))
         return True
 
     def _update_from_episodes(self) -> None:
+        assert self._episode_returns is not None
         rewards, dones, infos = self.locals["rewards"], self.locals["dones"], self.locals["infos"]
         self._episode_returns += rewards
-        self._episode_lengths += 1
         for idx in np.flatnonzero(dones):
             episode = infos[idx].get("episode")
-            ret, length = (episode["r"], episode["l"]) if episode else (self._episode_returns[idx], None)
-            self._apply(float(ret), int(length or self._episode_lengths[idx]))
+            self._finished_returns.append(float(episode["r"]) if episode else float(self._episode_returns[idx]))
             self._episode_returns[idx] = 0.0
-            self._episode_lengths[idx] = 0
+        while len(self._finished_returns) >= self.window:
+            self._apply(float(np.mean(self._finished_returns[: self.window])))
+            del self._finished_returns[: self.window]
 
-    def _apply(self, reward: float, n_steps: int) -> None:
-        self.controller.update(reward, max(int(n_steps), 1))
-        self._steps_at_last_update = self.num_timesteps
+    def _apply(self, reward: float) -> None:
+        self.controller.update(reward)
         self.logger.record("train/lambda", self.controller.lam)
         self.logger.record("train/lambda_reward_avg", self.controller.reward_avg)
+        self.logger.record("train/lambda_reward_current", reward)
 
 
 def _find_eval_callback(callback: BaseCallback | None) -> EvalCallback | None:

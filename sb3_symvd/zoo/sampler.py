@@ -5,6 +5,12 @@ finished trial (``--trial-id``), a converter ``converter(trial.params) -> hyperp
 provides both. The hyperparameter names are SymVDSAC's keyword arguments: ``kp``, ``kd``, ``lambda_max``,
 ``ema_factor``.
 
+Units (see :mod:`sb3_symvd.symvd_sac.lambda_controller`): ``K_P`` and ``K_D`` are fractions of ``lambda_max`` per
+measurement per unit of reward. The default ranges are the ones where the controller meets its behavioural spec
+(tests/test_lambda_controller.py checks every corner, paper sign): a student steadily 0.37 above the target halves
+lambda within 10 measurements (``K_P >= 0.15``), and a drop from 1 to 0 raises lambda even at the fastest decay
+(``K_D >= 0.6 > 0.37 * max K_P``).
+
 Sign convention of K_P (see DESIGN.md §3): ``"paper"`` is the paper's equation,
 ``lambda += K_P (R_target - R_avg) + ...`` with ``K_P > 0`` (raise the weight while below target);
 ``"reference"`` is the authors' reference controller, the same equation with ``K_P < 0`` (lower the weight while
@@ -43,12 +49,12 @@ class FloatRange:
 
 @dataclass(frozen=True)
 class PDSearchSpace:
-    """Ranges searched for the PD controller; defaults bracket the reference K_P = 3e-5, K_D = 1e-4."""
+    """Ranges searched for the PD controller (gains per measurement; see the module docstring for the bounds)."""
 
-    kp: FloatRange = FloatRange(1e-6, 1e-2, log=True)  # |K_P|
-    kd: FloatRange = FloatRange(1e-6, 1e-2, log=True)
-    lambda_max: FloatRange = FloatRange(1.0, 10.0)
-    ema_factor: FloatRange = FloatRange(0.01, 0.3, log=True)
+    kp: FloatRange = FloatRange(0.15, 1.5, log=True)  # |K_P|
+    kd: FloatRange = FloatRange(0.6, 6.0, log=True)
+    lambda_max: FloatRange = FloatRange(1.0, 3.0)
+    ema_factor: FloatRange = FloatRange(0.1, 0.6, log=True)
     kp_signs: tuple[str, ...] = field(default=("paper", "reference"))
 
     def __post_init__(self) -> None:
@@ -86,7 +92,7 @@ def convert_pd_params(params: dict[str, Any]) -> dict[str, Any]:
 
 
 def parse_search_space(items: list[str] | None, kp_sign: str = "both") -> PDSearchSpace:
-    """Build a :class:`PDSearchSpace` from ``NAME=LOW,HIGH`` items (e.g. ``kp=1e-6,1e-3``) and a sign choice.
+    """Build a :class:`PDSearchSpace` from ``NAME=LOW,HIGH`` items (e.g. ``kp=0.1,1``) and a sign choice.
 
     :param items: overrides of the default ranges; names are ``kp`` (|K_P|), ``kd``, ``lambda_max``, ``ema_factor``.
     :param kp_sign: ``"both"``, ``"paper"`` or ``"reference"``.
