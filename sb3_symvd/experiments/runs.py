@@ -6,6 +6,8 @@ A run owns one directory::
     <run_dir>/progress.csv    one row per evaluation, appended and flushed as training goes
     <run_dir>/tb/             TensorBoard logs of SB3's logger (train/*, eval/mean_reward, train/lambda)
     <run_dir>/done.json       written last: the run finished (its presence is what makes a sweep skip the run)
+    <run_dir>/owner.lock      while the run is written: the owning process (``locks.RunLock``); a rerun skips the
+                              run while that process lives and takes the folder over once it is dead
     <run_dir>/attempt_<k>.error   the traceback of each failed attempt (written by the sweep)
 """
 
@@ -30,6 +32,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_symvd.experiments.configs import TASKS, Preset, get_configuration
+from sb3_symvd.experiments.locks import RunLock, holder
 
 #: Columns of ``progress.csv`` and of the sweep's tidy CSV (one row per evaluation of one run).
 PROGRESS_COLUMNS = ("config", "task", "seed", "step", "eval_reward", "lambda", "wall_clock")
@@ -73,6 +76,14 @@ class RunSpec:
                 "use another --out folder, or delete that run to redo it"
             )
         return True
+
+    @property
+    def lock_path(self) -> Path:
+        return self.path / "owner.lock"
+
+    def owner(self) -> dict[str, Any] | None:
+        """The live process writing this run now (``locks.this_process`` record), or ``None``."""
+        return holder(self.lock_path)
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -204,7 +215,13 @@ def teacher_reward_of(model: Any) -> float:
 
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
-    """Train and evaluate one run; returns (and writes to ``done.json``) its summary. Raises on any failure."""
+    """Train and evaluate one run; returns (and writes to ``done.json``) its summary. Raises on any failure, and
+    :class:`~sb3_symvd.experiments.locks.RunLocked` when another live process is writing the run."""
+    with RunLock(spec.lock_path):
+        return _run_locked(spec)
+
+
+def _run_locked(spec: RunSpec) -> dict[str, Any]:
     import torch as th
 
     th.set_num_threads(1)

@@ -1,77 +1,226 @@
 """Run many :class:`RunSpec` s: in parallel worker processes (default), serially, or on a Ray cluster.
 
 Resuming: a run whose ``done.json`` exists is skipped, so re-running an interrupted sweep picks up where it stopped
-(an unfinished run restarts from scratch). Failures: every failed attempt leaves ``attempt_<k>.error`` (the
-traceback) in the run's directory; a failed run is retried up to ``retries`` times and, if it still fails, listed in
-the :class:`SweepReport` (and by the CLI, which then exits non-zero) -- never silently dropped.
+(an unfinished run restarts from scratch). A run that another live process is writing (its ``owner.lock``, see
+:mod:`sb3_symvd.experiments.locks`) is skipped as busy; the lock of a dead process is taken over.
 
-A worker process that dies (segfault, out of memory) breaks the whole ``ProcessPoolExecutor``: every run still in
-flight in that pool is then recorded as failed with the same error and retried in a fresh pool.
+Failures: every failed attempt leaves ``attempt_<k>.error`` (the traceback) in the run's directory; a failed run is
+retried up to ``retries`` times and, if it still fails, listed in the :class:`SweepReport` (and by the CLI, which
+then exits non-zero) -- never silently dropped.
+
+Local backend: one fresh spawned process per run, at most ``workers`` at a time. A worker that dies (segfault, out
+of memory, SIGKILL) fails only the run it held. Workers die with the sweep: on Linux each asks the kernel for
+SIGKILL when its parent dies (``PR_SET_PDEATHSIG``), elsewhere a watchdog thread exits when the parent is gone.
+Ctrl-C (SIGINT to the sweep) stops the workers and reports one line per interrupted run; the workers ignore
+SIGINT themselves, so a terminal's Ctrl-C reaches only the sweep.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import multiprocessing as mp
 import os
+import signal
+import sys
+import threading
+import time
 import traceback
 from collections.abc import Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from sb3_symvd.experiments.runs import RunSpec, run_one
 
 BACKENDS = ("local", "serial", "ray")
 
+#: Linux ``prctl`` option: the signal the kernel sends a process when its parent dies.
+_PR_SET_PDEATHSIG = 1
+
+
+class Interrupted(Exception):
+    """The run was stopped by Ctrl-C (SIGINT) before it finished."""
+
+
+class WorkerDied(RuntimeError):
+    """The worker process holding the run exited without a result (killed, segfault, out of memory)."""
+
+
 Outcome = dict[str, Any] | BaseException
 
 
 @dataclass
 class SweepReport:
-    """What a sweep did: run names completed now, skipped (already done) and failed (name -> last error)."""
+    """What a sweep did: run names completed now, skipped (already done), busy (another live process writes them),
+    failed (name -> last error) and interrupted (Ctrl-C)."""
 
     completed: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    busy: dict[str, str] = field(default_factory=dict)
     failed: dict[str, str] = field(default_factory=dict)
+    interrupted: list[str] = field(default_factory=list)
     attempts: dict[str, int] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
-        return not self.failed
+        return not self.failed and not self.interrupted
 
     def summary(self) -> str:
-        lines = [
-            f"{len(self.completed)} completed, {len(self.skipped)} skipped (already done), {len(self.failed)} failed"
-        ]
+        counts = [f"{len(self.completed)} completed", f"{len(self.skipped)} skipped (already done)"]
+        if self.busy:
+            counts.append(f"{len(self.busy)} busy (written by another process)")
+        counts.append(f"{len(self.failed)} failed")
+        if self.interrupted:
+            counts.append(f"{len(self.interrupted)} interrupted")
+        lines = [", ".join(counts)]
+        lines += [f"  BUSY {name}: {owner}" for name, owner in self.busy.items()]
         lines += [f"  FAILED {name} after {self.attempts[name]} attempt(s): {err}" for name, err in self.failed.items()]
+        lines += [f"  INTERRUPTED {name}: restarts from scratch on the next run" for name in self.interrupted]
         return "\n".join(lines)
 
 
-def _init_worker() -> None:
+# ------------------------------------------------------------------------------------------------ local backend
+def _die_with_parent(parent_pid: int) -> None:
+    """Make this worker exit when the sweep's process dies, however it dies (SIGKILL included)."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0:
+                if os.getppid() != parent_pid:  # the parent died before prctl took effect
+                    os._exit(1)
+                return
+
+    def watchdog() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watchdog, name="die-with-parent", daemon=True).start()
+
+
+def _worker_main(spec: RunSpec, results: Connection, parent_pid: int) -> None:
+    """Entry point of a worker process: run ``spec``, send ``("ok", summary)`` or ``("error", message, text)``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the sweep's to handle
+    _die_with_parent(parent_pid)
     import torch as th
 
     th.set_num_threads(1)
+    try:
+        results.send(("ok", run_one(spec)))
+    except BaseException as error:  # noqa: BLE001 - every failure goes back to the sweep
+        results.send(("error", *_describe(error)))
+    finally:
+        results.close()
+
+
+@dataclass
+class _Worker:
+    spec: RunSpec
+    process: Any
+    results: Connection
+    message: tuple | None = None
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _exit_reason(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        with contextlib.suppress(ValueError):
+            return f"killed by {signal.Signals(-exitcode).name}"
+    return f"exit code {exitcode}"
 
 
 def run_local(specs: list[RunSpec], workers: int) -> Iterator[tuple[RunSpec, Outcome]]:
-    """Runs ``specs`` in ``workers`` spawned processes (one fresh process per run, one torch thread each)."""
+    """Runs ``specs`` in at most ``workers`` spawned processes at a time (one fresh process per run, one torch
+    thread each). Yields each run's summary or error as it finishes; a worker's death fails only its own run."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     context = mp.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, max_tasks_per_child=1) as pool:
-        futures = {pool.submit(run_one, spec): spec for spec in specs}
-        for future in as_completed(futures):
-            try:
-                yield futures[future], future.result()
-            except BaseException as error:  # noqa: BLE001 - every failure is recorded and reported
-                yield futures[future], error
+    queue, running = list(specs), {}
+    try:
+        while queue or running:
+            while queue and len(running) < workers:
+                spec = queue.pop(0)
+                receive, send = context.Pipe(duplex=False)
+                process = context.Process(
+                    target=_worker_main, args=(spec, send, os.getpid()), name=f"sweep:{spec.name}", daemon=True
+                )
+                with _sigint_ignored():  # inherited through exec: the child never sees a terminal's Ctrl-C
+                    process.start()
+                send.close()  # the worker holds the only writing end: EOF on the pipe means it is gone
+                running[process.sentinel] = _Worker(spec, process, receive)
+            ready = wait([*running, *(w.results for w in running.values() if w.message is None)])
+            for worker in running.values():
+                if worker.message is None and worker.results in ready:
+                    with contextlib.suppress(EOFError, OSError):
+                        worker.message = worker.results.recv()
+            for sentinel in [s for s in ready if s in running]:
+                worker = running.pop(sentinel)
+                worker.process.join()
+                if worker.message is None:
+                    with contextlib.suppress(EOFError, OSError):
+                        if worker.results.poll():
+                            worker.message = worker.results.recv()
+                worker.results.close()
+                yield worker.spec, _outcome(worker)
+    except KeyboardInterrupt:
+        for worker in running.values():
+            worker.process.terminate()
+        for worker in running.values():
+            worker.process.join(5)
+            if worker.process.is_alive():
+                worker.process.kill()
+                worker.process.join()
+            worker.spec.lock_path.unlink(missing_ok=True)  # its owner is gone
+            yield worker.spec, Interrupted(f"pid {worker.process.pid} stopped by Ctrl-C")
+        running.clear()
+        raise
+    finally:
+        for worker in running.values():  # the consumer stopped early: leave no orphan
+            worker.process.kill()
+            worker.process.join()
 
 
+def _outcome(worker: _Worker) -> Outcome:
+    if worker.message is None:
+        return WorkerDied(
+            f"worker process (pid {worker.process.pid}) died without a result: {_exit_reason(worker.process.exitcode)}"
+        )
+    if worker.message[0] == "ok":
+        return worker.message[1]
+    _, message, text = worker.message
+    return _RemoteError(message, text)
+
+
+class _RemoteError(Exception):
+    """A run's failure in a worker process, carried back as its one-line message and full traceback."""
+
+    def __init__(self, message: str, text: str):
+        super().__init__(message)
+        self.message, self.text = message, text
+
+
+# ------------------------------------------------------------------------------------------- serial and Ray
 def run_serial(specs: list[RunSpec]) -> Iterator[tuple[RunSpec, Outcome]]:
     """Runs ``specs`` one after the other in this process (debugging, notebooks)."""
     for spec in specs:
         try:
             yield spec, run_one(spec)
+        except KeyboardInterrupt:
+            spec.lock_path.unlink(missing_ok=True)
+            yield spec, Interrupted("stopped by Ctrl-C")
+            raise
         except Exception as error:  # noqa: BLE001
             yield spec, error
 
@@ -98,11 +247,10 @@ def run_ray(specs: list[RunSpec], address: str | None = None) -> Iterator[tuple[
 
 
 def _describe(error: BaseException) -> tuple[str, str]:
-    """(one-line message, full traceback text incl. the worker's remote traceback)."""
+    """(one-line message, full traceback text)."""
+    if isinstance(error, _RemoteError):
+        return error.message, error.text
     text = "".join(traceback.format_exception(error))
-    cause = error.__cause__
-    if cause is not None and type(cause).__name__ == "_RemoteTraceback":
-        text = f"{cause}\n{text}"
     return f"{type(error).__name__}: {error}".splitlines()[0], text
 
 
@@ -114,7 +262,11 @@ def sweep(
     ray_address: str | None = None,
     log: Any = print,
 ) -> SweepReport:
-    """Runs every spec not yet done; retries failures ``retries`` times; returns what happened."""
+    """Runs every spec not yet done; retries failures ``retries`` times; returns what happened.
+
+    Ctrl-C stops the sweep: the runs in flight are listed in ``report.interrupted`` (one log line each) and the
+    report is returned; nothing is retried.
+    """
     if backend not in BACKENDS:
         raise ValueError(f"Unknown backend {backend!r}; expected one of {BACKENDS}")
     if workers < 1:
@@ -124,6 +276,9 @@ def sweep(
     for spec in specs:
         if spec.is_done():
             report.skipped.append(spec.name)
+        elif (owner := spec.owner()) is not None:
+            report.busy[spec.name] = f"written by pid {owner['pid']} on {owner['host']}"
+            log(f"  busy   {spec.name}: {report.busy[spec.name]} (skipped; rerun once it has finished)")
         else:
             todo.append(spec)
     for attempt in range(1, retries + 2):
@@ -137,18 +292,46 @@ def sweep(
         else:
             outcomes = run_ray(todo, ray_address)
         failed_now: list[RunSpec] = []
-        for spec, outcome in outcomes:
-            report.attempts[spec.name] = attempt
-            if isinstance(outcome, BaseException):
-                message, text = _describe(outcome)
-                spec.path.mkdir(parents=True, exist_ok=True)
-                (spec.path / f"attempt_{attempt}.error").write_text(text)
-                report.failed[spec.name] = message
-                failed_now.append(spec)
-                log(f"  failed {spec.name}: {message}")
-            else:
-                report.failed.pop(spec.name, None)
-                report.completed.append(spec.name)
-                log(f"  done   {spec.name}: final eval reward {outcome['final_eval_reward']:.3f}")
+        try:
+            for spec, outcome in outcomes:
+                _record(report, spec, outcome, attempt, failed_now, log)
+        except KeyboardInterrupt:
+            for spec, outcome in _after_interrupt(outcomes):
+                _record(report, spec, outcome, attempt, failed_now, log)
+            return report
         todo = failed_now
     return report
+
+
+def _after_interrupt(outcomes: Iterator[tuple[RunSpec, Outcome]]) -> Iterator[tuple[RunSpec, Outcome]]:
+    """The outcomes a backend still reports once Ctrl-C reached the sweep: its in-flight runs as
+    :class:`Interrupted`. Ctrl-C may have hit the backend itself (it reported them already and finished) or the
+    sweep while the backend waited at a ``yield`` (the interrupt is handed to it there)."""
+    try:
+        item = outcomes.throw(KeyboardInterrupt)
+        while True:
+            yield item
+            item = next(outcomes)
+    except (KeyboardInterrupt, StopIteration):
+        return
+
+
+def _record(
+    report: SweepReport, spec: RunSpec, outcome: Outcome, attempt: int, failed_now: list[RunSpec], log: Any
+) -> None:
+    """Book one run's outcome into ``report`` (and its traceback into ``attempt_<k>.error``)."""
+    report.attempts[spec.name] = attempt
+    if isinstance(outcome, Interrupted):
+        report.interrupted.append(spec.name)
+        log(f"  interrupted {spec.name} ({outcome}); it restarts from scratch on the next run")
+    elif isinstance(outcome, BaseException):
+        message, text = _describe(outcome)
+        spec.path.mkdir(parents=True, exist_ok=True)
+        (spec.path / f"attempt_{attempt}.error").write_text(text)
+        report.failed[spec.name] = message
+        failed_now.append(spec)
+        log(f"  failed {spec.name}: {message}")
+    else:
+        report.failed.pop(spec.name, None)
+        report.completed.append(spec.name)
+        log(f"  done   {spec.name}: final eval reward {outcome['final_eval_reward']:.3f}")

@@ -1,0 +1,234 @@
+"""Typed validation of keyword arguments against a constructor's signature (SymVDSAC, DrQ-fD, TD3+BC, presets).
+
+:func:`check_hyperparams` runs before any env, buffer or demonstration is built, so that a bad value costs nothing:
+
+* a key the constructor does not take -> ``ValueError`` in one line, with the close matches (``difflib``);
+* a value of the wrong type -> ``ValueError`` naming the key, the value and the expected type;
+* a numeric string such as ``"3e-5"`` where a number is expected -> the number. PyYAML follows YAML 1.1, whose
+  float pattern needs a dot (``3.0e-5``), so ``kp: 3e-5`` in a zoo YAML file arrives as the *string* ``"3e-5"``;
+  a one-time note says so.
+
+The expected types are the constructor's own type hints (``float | Schedule``, ``int | tuple[int, str]``, ...);
+for a constructor that passes ``**kwargs`` on (``DrQfD``, ``TD3BC``) the parents' signatures along the MRO count too.
+"""
+
+from __future__ import annotations
+
+import collections.abc
+import difflib
+import inspect
+import re
+import types
+import typing
+import warnings
+from collections.abc import Callable, Mapping
+from typing import Any
+
+#: What Python's ``float()`` reads as a finite number and YAML 1.1 may leave a string (``3e-5``, ``1e5``, ``+2``).
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+
+_yaml_note_given = False
+
+
+class _Mismatch(Exception):
+    """``value`` does not fit the type hint (internal: turned into a ``ValueError`` naming the key)."""
+
+
+def constructor_hints(target: Callable[..., Any]) -> dict[str, Any]:
+    """``{parameter name: type hint}`` of ``target`` (a class: its ``__init__``, following ``**kwargs`` up the MRO).
+
+    ``Any`` stands for a missing or unresolvable hint; ``self``, ``*args`` and ``**kwargs`` are not listed.
+    """
+    functions = [target]
+    if isinstance(target, type):
+        functions = [cls.__dict__["__init__"] for cls in target.__mro__ if "__init__" in cls.__dict__]
+    hints: dict[str, Any] = {}
+    for function in functions:
+        resolved = _resolved_hints(function)
+        parameters = inspect.signature(function).parameters.values()
+        named = [p for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self"]
+        for parameter in named:
+            hints.setdefault(parameter.name, resolved.get(parameter.name, Any))
+        if not any(p.kind == p.VAR_KEYWORD for p in parameters):
+            break  # this constructor takes nothing further up the MRO
+    return hints
+
+
+def _resolved_hints(function: Callable[..., Any]) -> dict[str, Any]:
+    """``typing.get_type_hints`` of ``function``; one by one where a name is unresolvable (SB3's ``GymEnv`` refers
+    to ``VecEnv`` only by name), an unresolvable hint being left out."""
+    try:
+        return typing.get_type_hints(function)
+    except (NameError, TypeError, AttributeError):
+        pass
+    resolved = {}
+    for name, annotation in getattr(function, "__annotations__", {}).items():
+        try:
+            resolved[name] = eval(annotation, function.__globals__) if isinstance(annotation, str) else annotation  # noqa: S307
+        except Exception:  # noqa: BLE001 - a hint we cannot evaluate is not checked
+            continue
+    return resolved
+
+
+def type_name(hint: Any) -> str:
+    """A short readable name of a type hint (``float | Callable``, ``list[float]``, ``int``)."""
+    if hint is Any:
+        return "any"
+    if hint is type(None):
+        return "None"
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(type_name(a) for a in args)
+    if origin is not None:
+        name = getattr(origin, "__name__", str(origin))
+        return f"{name}[{', '.join(type_name(a) for a in args)}]" if args else name
+    return getattr(hint, "__name__", str(hint))
+
+
+def _number(value: str, key: str, kind: type) -> float | int:
+    """``value`` (a numeric string) as ``kind``, with the one-time note about YAML 1.1."""
+    global _yaml_note_given
+    if not _NUMBER.fullmatch(value.strip()):
+        raise _Mismatch
+    number = float(value)
+    if kind is int:
+        if not number.is_integer():
+            raise _Mismatch
+        number = int(number)
+    if not _yaml_note_given:
+        _yaml_note_given = True
+        warnings.warn(
+            f"{key}={value!r}: a number given as a string, read as {number!r}. PyYAML follows YAML 1.1, which reads "
+            "3e-5 as the string '3e-5' (write 3.0e-5 to get a float); numeric strings are converted.",
+            UserWarning,
+            stacklevel=4,
+        )
+    return number
+
+
+def coerce(value: Any, hint: Any, key: str = "value") -> Any:
+    """``value`` checked against ``hint`` (numeric strings converted); raises ``ValueError`` if it does not fit."""
+    try:
+        return _coerce(value, hint, key)
+    except _Mismatch:
+        raise ValueError(f"{key}={value!r} ({type(value).__name__}): expected {type_name(hint)}") from None
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    if hint is Any or isinstance(hint, typing.TypeVar):
+        return value
+    if hint is type(None):
+        if value is None:
+            return None
+        raise _Mismatch
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        # exact fits first, so that "auto" stays a string for `ent_coef: str | float`
+        for arg in args:
+            try:
+                return _coerce_strict(value, arg, key)
+            except _Mismatch:
+                pass
+        for arg in args:
+            try:
+                return _coerce(value, arg, key)
+            except _Mismatch:
+                pass
+        raise _Mismatch
+    if hint is typing.Literal or origin is typing.Literal:
+        if value in args:
+            return value
+        raise _Mismatch
+    if hint is float:
+        if isinstance(value, bool):
+            raise _Mismatch
+        if isinstance(value, int | float):
+            return float(value)
+        if isinstance(value, str):
+            return _number(value, key, float)
+        raise _Mismatch
+    if hint is int:
+        if isinstance(value, bool):
+            raise _Mismatch
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        if isinstance(value, str):
+            return _number(value, key, int)
+        raise _Mismatch
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise _Mismatch
+    if hint is str:
+        if isinstance(value, str):
+            return value
+        raise _Mismatch
+    if origin in (list, collections.abc.Sequence) or hint is list:
+        if not isinstance(value, list | tuple):
+            raise _Mismatch
+        item = args[0] if args else Any
+        return [_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise _Mismatch
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        if args and len(args) != len(value):
+            raise _Mismatch
+        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=False)))
+    if origin in (dict, collections.abc.Mapping) or hint is dict:
+        if not isinstance(value, Mapping):
+            raise _Mismatch
+        return value
+    if origin is type or hint is type:
+        if isinstance(value, type) and (not args or not isinstance(args[0], type) or issubclass(value, args[0])):
+            return value
+        raise _Mismatch
+    if origin is collections.abc.Callable or hint is collections.abc.Callable:
+        if callable(value):
+            return value
+        raise _Mismatch
+    if isinstance(hint, type):
+        if isinstance(value, hint):
+            return value
+        raise _Mismatch
+    return value  # a hint this checker does not model (a Protocol, a forward reference): not checked
+
+
+def _coerce_strict(value: Any, hint: Any, key: str) -> Any:
+    """:func:`_coerce` without string-to-number conversion (the first pass over a union's members)."""
+    if isinstance(value, str) and hint in (int, float):
+        raise _Mismatch
+    return _coerce(value, hint, key)
+
+
+def unknown_key_error(key: str, known: collections.abc.Iterable[str], what: str) -> ValueError:
+    """The one-line error for a key ``what`` does not take, with the close matches."""
+    known = sorted(known)
+    close = difflib.get_close_matches(key, known, n=3, cutoff=0.6)
+    hint = f"did you mean {' or '.join(map(repr, close))}?" if close else f"it takes {', '.join(known)}"
+    return ValueError(f"{what} has no parameter {key!r}: {hint}")
+
+
+def check_hyperparams(target: Callable[..., Any], kwargs: Mapping[str, Any], what: str | None = None) -> dict[str, Any]:
+    """``kwargs`` checked against ``target``'s signature and type hints; numeric strings become numbers.
+
+    :param target: a class (its constructor is checked) or a function.
+    :param kwargs: the keyword arguments to check (e.g. a zoo YAML entry after rl-zoo3's preprocessing).
+    :param what: how errors name ``target`` (default: its ``__name__``).
+    :return: a new dict with the converted values.
+    :raises ValueError: for an unknown key (with close matches) or a value of the wrong type.
+    """
+    what = what or getattr(target, "__name__", str(target))
+    hints = constructor_hints(target)
+    checked = {}
+    for key, value in kwargs.items():
+        if key not in hints:
+            raise unknown_key_error(key, hints, what)
+        try:
+            checked[key] = coerce(value, hints[key], key)
+        except ValueError as error:
+            raise ValueError(f"{what}: {error}") from None
+    return checked
