@@ -27,14 +27,17 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 from PIL import Image
 from stable_baselines3.common.vec_env import VecEnv
 from tqdm.auto import tqdm
 
+from sb3_symvd.extras import OptionalModule, require
 from sb3_symvd.teachers.base import Teacher
 from sb3_symvd.teachers.vla_mapping import VLA_ACTION_NAMES, VLAActionMapping
+
+# pyarrow writes and reads the parquet files (pandas' to_parquet uses it too); binding it here names the extra.
+pa = OptionalModule("pyarrow", extra="vla", feature="the LeRobot dataset export")
+pq = OptionalModule("pyarrow.parquet", extra="vla", feature="the LeRobot dataset export")
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -113,6 +116,7 @@ def export_lerobot(
     root = Path(root)
     if (root / "meta" / "info.json").exists():
         raise FileExistsError(f"{root} already holds a dataset; choose a new directory")
+    require(pa, pq)
     mapping = mapping or VLAActionMapping()
     episodes = collect_episodes(teacher, env, n_episodes, only_successes, progress_bar)
     tasks = sorted({e["instruction"] for e in episodes})
@@ -221,6 +225,11 @@ def export_lerobot(
     return info
 
 
+def _read_parquet(path: Path) -> pd.DataFrame:
+    """One parquet file as a DataFrame (with the index pandas stored in it), as ``pd.read_parquet`` would."""
+    return pq.read_table(path).to_pandas()
+
+
 def read_lerobot(root: str | Path, decode_images: bool = True) -> dict[str, Any]:
     """Read a dataset written by ``export_lerobot`` (or any single-file LeRobot v3.0 image dataset).
 
@@ -231,11 +240,11 @@ def read_lerobot(root: str | Path, decode_images: bool = True) -> dict[str, Any]
     info = json.loads((root / "meta" / "info.json").read_text())
     if info.get("codebase_version") != CODEBASE_VERSION:
         raise ValueError(f"{root}: codebase_version {info.get('codebase_version')!r}, expected {CODEBASE_VERSION!r}")
-    tasks = pd.read_parquet(root / "meta" / "tasks.parquet")
+    tasks = _read_parquet(root / "meta" / "tasks.parquet")
     episodes = pd.concat(
-        [pd.read_parquet(path) for path in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))]
+        [_read_parquet(path) for path in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))]
     )
-    frames = pd.concat([pd.read_parquet(path) for path in sorted((root / "data").glob("chunk-*/file-*.parquet"))])
+    frames = pd.concat([_read_parquet(path) for path in sorted((root / "data").glob("chunk-*/file-*.parquet"))])
     if decode_images:
         for key, feature in info["features"].items():
             if feature["dtype"] == "image":

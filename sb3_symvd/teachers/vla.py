@@ -20,12 +20,15 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
-import json_numpy
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_symvd.extras import OptionalModule
 from sb3_symvd.teachers.base import Teacher
 from sb3_symvd.teachers.vla_mapping import VLA_ACTION_DIM, VLAActionMapping
+
+json_numpy = OptionalModule("json_numpy", extra="vla", feature="the VLA HTTP protocol")
+requests = OptionalModule("requests", extra="vla", feature="the VLA HTTP client")
 
 #: The OpenVLA prompt; ``{instruction}`` is the task instruction (the paper's table of instructions).
 OPENVLA_PROMPT = "In: What action should the robot take to {instruction}?\nOut:"
@@ -63,8 +66,6 @@ class VLAClient:
     """
 
     def __init__(self, url: str, timeout: float = 10.0, retries: int = 2, backoff: float = 0.2):
-        import requests
-
         self.url = url.rstrip("/") + "/act"
         self.timeout, self.retries, self.backoff = timeout, retries, backoff
         self._session = requests.Session()
@@ -95,8 +96,6 @@ class VLAClient:
 
     def _post(self, data: str):
         """POST with retries on connection errors, timeouts and HTTP 5xx; HTTP 4xx fails at once."""
-        import requests
-
         delay, last_error = self.backoff, None
         for attempt in range(self.retries + 1):
             try:

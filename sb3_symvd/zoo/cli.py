@@ -17,33 +17,18 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from pathlib import Path
 
-import sb3_symvd
+from sb3_symvd.extras import install_hint
+from sb3_symvd.zoo.config_files import PRESETS, default_config
 from sb3_symvd.zoo.errors import ZooConfigError
 from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS, register
 from sb3_symvd.zoo.sampler import parse_search_space
 
 COMMANDS = ("train", "optimize", "enjoy")
-PRESETS = ("paper", "cpu")
-
-
-def zoo_configs_dir() -> Path:
-    """``./zoo_configs`` when it exists (a user's copy), else the one next to the installed package."""
-    local = Path("zoo_configs")
-    return local if local.is_dir() else Path(sb3_symvd.__file__).resolve().parent.parent / "zoo_configs"
-
-
-def default_config(algo: str, preset: str) -> Path:
-    """``zoo_configs/<algo>.yml`` for the paper preset, ``zoo_configs/<preset>/<algo>.yml`` otherwise."""
-    folder = zoo_configs_dir()
-    path = folder / f"{algo}.yml" if preset == "paper" else folder / preset / f"{algo}.yml"
-    if not path.is_file():
-        raise ZooConfigError(f"no hyperparameter file {path} for algo {algo!r} and preset {preset!r}; pass -conf FILE")
-    return path
 
 
 def plugin_parser() -> argparse.ArgumentParser:
@@ -102,6 +87,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     if "-h" in rest or "--help" in rest:
         parser.print_help()
         print()
+        if importlib.util.find_spec("rl_zoo3") is None:  # our flags are all a bare install can list
+            print(f"rl-zoo3's own flags (and any run) need rl-zoo3: {install_hint('zoo')}")
+            return
     ours, zoo_args = parser.parse_known_args(rest)
     try:
         search_space = parse_search_space(ours.search_space, ours.kp_sign)

@@ -21,12 +21,18 @@ from typing import Any
 import optuna
 import yaml
 from optuna.trial import TrialState
-from rl_zoo3.exp_manager import ExperimentManager
-from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
-from rl_zoo3.utils import get_class_by_name
 
+from sb3_symvd.extras import missing_extra
 from sb3_symvd.zoo.errors import ZooConfigError
+from sb3_symvd.zoo.registry import RL_ZOO3_FEATURE
 from sb3_symvd.zoo.report import open_storage, write_study_report
+
+try:  # this module extends rl-zoo3's ExperimentManager: it cannot exist without rl-zoo3
+    from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+    from rl_zoo3.utils import get_class_by_name
+except ModuleNotFoundError as error:
+    raise missing_extra(error, extra="zoo", feature=RL_ZOO3_FEATURE) from error
 
 #: The paper evaluates every 500 training steps; trials are evaluated (and pruned) at the same period.
 PAPER_EVAL_FREQ = 500

@@ -1,10 +1,10 @@
-"""Write ``zoo_configs/`` from the one definition of the paper's configurations and presets.
+"""Write the shipped ``zoo_configs/`` from the one definition of the paper's configurations and presets.
 
 The configurations (policy, distillation loss, lambda schedule), the tasks and the compute presets live in
 :mod:`sb3_symvd.experiments.configs`; this module renders them as rl-zoo3 YAML, one file per zoo algorithm name,
 so that a zoo run and an experiment-runner run of the same configuration use the same settings::
 
-    python -m sb3_symvd.zoo.make_configs            # (re)write zoo_configs/*.yml and zoo_configs/cpu/*.yml
+    python -m sb3_symvd.zoo.make_configs            # (re)write sb3_symvd/zoo_configs/{,cpu/}*.yml
     python -m sb3_symvd.zoo.make_configs --check    # exit 1 if a file differs from what would be written
 
 Classes in ``policy_kwargs`` (e.g. ``features_extractor_class``) are written as ``module.ClassName`` strings, which
@@ -22,6 +22,7 @@ import yaml
 
 from sb3_symvd.experiments.configs import CONFIGURATIONS, TASKS, Preset, get_preset
 from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS
+from sb3_symvd.zoo.config_files import PRESET_FOLDERS, shipped_configs
 from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS
 
 #: The paper's distillation settings (lambda_0 = 1, R_target = 1.05 R_teacher) and the reference controller's gains
@@ -40,8 +41,6 @@ PLAIN_SAC_NOTE = " as rl-zoo3's plain SAC, without teacher demonstrations (the p
 
 #: SymVDSAC-only keys, dropped for rl-zoo3's plain ``sac``.
 _SYMVD_ONLY = ("n_demo_episodes",)
-
-PRESET_FOLDERS = {"paper": ".", "cpu": "cpu"}
 
 
 def _policy_kwargs(preset_name: str, preset: Preset, equivariant: bool) -> dict[str, Any]:
@@ -97,8 +96,8 @@ def render(algo: str, preset_name: str) -> str:
     return header + yaml.safe_dump(entries, sort_keys=True, default_flow_style=None, width=120)
 
 
-def config_files(root: Path) -> dict[Path, str]:
-    """Every file of ``zoo_configs/`` with its text."""
+def rendered_files(root: Path) -> dict[Path, str]:
+    """Every file of ``zoo_configs/`` (under ``root``) with its text."""
     return {
         root / folder / f"{algo}.yml": render(algo, preset_name)
         for preset_name, folder in PRESET_FOLDERS.items()
@@ -108,11 +107,12 @@ def config_files(root: Path) -> dict[Path, str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--root", type=Path, default=Path(__file__).resolve().parents[2] / "zoo_configs")
+    # The package's own folder: in a checkout (or an editable install) that is the source tree's.
+    parser.add_argument("--root", type=Path, default=Path(shipped_configs()), help="default: %(default)s")
     parser.add_argument("--check", action="store_true", help="only check that the files are up to date")
     args = parser.parse_args(argv)
     stale = []
-    for path, text in config_files(args.root).items():
+    for path, text in rendered_files(args.root).items():
         if path.is_file() and path.read_text() == text:
             continue
         stale.append(path)

@@ -14,13 +14,15 @@ from __future__ import annotations
 
 import importlib
 
-from rl_zoo3 import hyperparams_opt
-from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_symvd.experiments.configs import CONFIGURATIONS, Configuration
+from sb3_symvd.extras import import_optional
 from sb3_symvd.symvd_sac import SymVDSAC
 from sb3_symvd.zoo.sampler import PDSearchSpace, convert_pd_params
+
+#: What needs rl-zoo3 (the ``zoo`` extra), as the missing-extra message names it.
+RL_ZOO3_FEATURE = "the rl-zoo3 entry point (python -m sb3_symvd.zoo)"
 
 #: zoo algorithm name -> configuration name in :data:`sb3_symvd.experiments.configs.CONFIGURATIONS`.
 #: ``sac`` is rl-zoo3's own SB3 SAC (with rl-zoo3's SAC sampler, no demonstrations); the others run SymVDSAC.
@@ -68,14 +70,17 @@ def register(search_space: PDSearchSpace | None = None) -> list[str]:
     Idempotent. ``search_space`` replaces the default ranges of the K_P/K_D sampler.
 
     :return: the algorithm names registered.
+    :raises MissingExtraError: rl-zoo3 is not installed (the ``zoo`` extra).
     """
+    hyperparams_opt = import_optional("rl_zoo3.hyperparams_opt", extra="zoo", feature=RL_ZOO3_FEATURE)
+    algos = import_optional("rl_zoo3.utils", extra="zoo", feature=RL_ZOO3_FEATURE).ALGOS
     sampler = search_space or PDSearchSpace()
     symvd = symvd_configurations()
     for name, configuration in symvd.items():
-        ALGOS[name] = SymVDSAC
+        algos[name] = SymVDSAC
         if configuration.lambda_schedule == "pd" and configuration.distill != "none":
             hyperparams_opt.HYPERPARAMS_SAMPLER[name] = sampler
             hyperparams_opt.HYPERPARAMS_CONVERTER[name] = convert_pd_params
     teachers = _teacher_algorithms()
-    ALGOS.update(teachers)
+    algos.update(teachers)
     return [*symvd, *teachers]
