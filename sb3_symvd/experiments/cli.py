@@ -28,6 +28,7 @@ from sb3_symvd.experiments.plotting import (
     results_table,
 )
 from sb3_symvd.experiments.sweep import BACKENDS, sweep
+from sb3_symvd.extras import import_optional
 
 #: Default initial-configuration restriction of ``generalisation``: scenes whose first object lies in one quadrant
 #: about the workspace centre (radians, ``sb3_symvd.envs.base``); evaluation adds ``init_rotation=k`` quarter turns.
@@ -120,6 +121,8 @@ def write_figures(frame, prefix: Path, title: str) -> list[Path]:
 
 
 def _sweep_and_collect(args, experiment: str, **plan_kwargs):
+    # every run writes TensorBoard logs: fail here, not in each worker after its model is built
+    import_optional("tensorboard", extra="experiments", feature="the experiment runner's TensorBoard logs")
     preset = get_preset(args.preset).with_overrides(parse_overrides(args.overrides))
     out = Path(args.out or f"results/{args.preset}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
