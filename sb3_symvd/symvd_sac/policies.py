@@ -1,4 +1,5 @@
-"""``EquiCnnPolicy``: a SAC policy with an exactly C4-equivariant actor and an invariant twin critic.
+"""SAC policies of SymVDSAC: ``EquiCnnPolicy`` (exactly C4-equivariant actor, invariant twin critic) and a
+``CnnPolicy`` that takes float images.
 
 For every rotation ``g`` of C4 (``L_g`` on images, ``R_g`` on actions, see :mod:`sb3_symvd.symmetry`):
 
@@ -8,14 +9,10 @@ For every rotation ``g`` of C4 (``L_g`` on images, ``R_g`` on actions, see :mod:
   Gaussian's do; the other log-stds are invariant. tanh squashing commutes with 90 degree turns of the box.
 * critic: ``Q_i(L_g s, R_g a) = Q_i(s, a)`` for each of the ``n_critics`` heads.
 
-Encoders (``encoder=`` in ``policy_kwargs``), both exact on the pixel grid, ``n = n_hidden`` regular fields out:
-
-* ``"reference"``: the Equi-SAC stack, stride-1 3x3 convs and 2x2 max-pools. For 128x128 inputs:
-  n/8, n/4, n/2, n fields, each followed by pooling, then 2n (pad 1), n (valid, pool), n (valid) -> 1x1.
-  Other sides ``8 * 2**L`` drop the narrowest pooled stages (64x64: n/4, n/2, n, ...).
-* ``"strided"``: the FLOP budget of SB3's NatureCNN: 8x8 stride 4 (n/2 fields), 3x3 stride 2 (n fields) down to
-  3x3, then 3x3 valid -> 1x1. Exact because ``(side + 2 pad - kernel) % stride == 0`` at every layer; sides 32, 64,
-  128, 256.
+The encoders (``encoder="reference"`` or ``"strided"``, both exact on the pixel grid) are in
+:mod:`sb3_symvd.common.torch_layers`. ``Dict`` observations (SB3's ``MultiInputPolicy`` case) go through
+:class:`~sb3_symvd.common.torch_layers.EquiCombinedExtractor`: the image key is turned by ``L_g``, every other key
+(e.g. the gripper state) is invariant.
 """
 
 from __future__ import annotations
@@ -25,22 +22,44 @@ from typing import Any
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import ContinuousCritic
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.sac import policies as sac_policies
 from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 
 from sb3_symvd.common.equivariant import (
     N_ROT,
-    GroupConv,
     GroupPool,
-    LiftingConv,
     RegularLinear,
     RegularToStandard,
     RegularToTrivial,
     StandardTrivialToRegular,
 )
+from sb3_symvd.common.torch_layers import (
+    ENCODERS,
+    EquiCnnExtractor,
+    EquiCombinedExtractor,
+    check_image_space,
+    encoder_spec,
+    find_image_key,
+    resolve_fields,
+)
 from sb3_symvd.symmetry import BULLETARM_LAYOUT, ActionLayout, SymmetryGroup
+
+# The encoders lived here before common/torch_layers.py; these names stay importable from this module.
+__all__ = [
+    "CPU_PRESET_POLICY_KWARGS",
+    "ENCODERS",
+    "POLICY_ALIASES",
+    "CnnPolicy",
+    "EquiCnnExtractor",
+    "EquiCnnPolicy",
+    "check_action_space",
+    "check_image_space",
+    "encoder_spec",
+]
 
 #: ``policy_kwargs`` presets for CPU runs (numbers: one SAC update, batch 64, 64x64x2, process CPU time on one
 #: thread of the shared 2-core machine, ``benchmarks/bench_sac_update.py``):
@@ -51,110 +70,43 @@ CPU_PRESET_POLICY_KWARGS: dict[str, dict[str, Any]] = {
     "fast": dict(n_hidden=32, encoder="strided"),
 }
 
-ENCODERS = ("reference", "strided")
 
-# One encoder layer: (out_fields, kernel, stride, padding, max_pool_after)
-LayerSpec = tuple[int, int, int, int, bool]
+class CnnPolicy(sac_policies.CnnPolicy):
+    """SB3's SAC ``CnnPolicy`` (``NatureCNN``), which also takes float images such as this package's heightmaps.
 
+    ``normalize_images=None`` (the default) means: divide by 255 exactly when SB3 recognises the space as an image
+    (``is_image_space``: uint8 in [0, 255], which SB3 normalises), otherwise use the observations as they are
+    (``normalize_images=False``, for which SB3 lets ``NatureCNN`` take any ``(C, H, W)`` Box). SB3's own default
+    (``True``) makes ``NatureCNN`` assert on float images. An explicit ``True`` / ``False`` is SB3's behaviour.
 
-def _power_of_two_exponent(value: int) -> int | None:
-    return value.bit_length() - 1 if value > 0 and value & (value - 1) == 0 else None
-
-
-def encoder_spec(encoder: str, side: int, n_hidden: int) -> list[LayerSpec]:
-    """The layer list of an encoder for ``side x side`` images; raises ``ValueError`` when not exact."""
-    if encoder == "reference":
-        levels = _power_of_two_exponent(side // 8) if side % 8 == 0 else None
-        if levels is None or levels < 1:
-            raise ValueError(
-                f"encoder 'reference' needs square images of side 8 * 2**L (16, 32, 64, 128, 256, ...), got {side}"
-            )
-        if n_hidden % 2 ** (levels - 1):
-            raise ValueError(f"encoder 'reference' at side {side} needs n_hidden divisible by {2 ** (levels - 1)}")
-        widths = [n_hidden // 2 ** (levels - 1 - i) for i in range(levels)]
-        return [(w, 3, 1, 1, True) for w in widths] + [
-            (2 * n_hidden, 3, 1, 1, False),
-            (n_hidden, 3, 1, 0, True),
-            (n_hidden, 3, 1, 0, False),
-        ]
-    if encoder == "strided":
-        exponent = _power_of_two_exponent(side)
-        if exponent is None or exponent < 5:
-            raise ValueError(f"encoder 'strided' needs square images whose side is a power of two >= 32, got {side}")
-        if n_hidden % 2:
-            raise ValueError(f"encoder 'strided' needs an even n_hidden, got {n_hidden}")
-        # 2**e -> k8/s4 -> 2**(e-2) - 1 -> k3/s2 ... -> 3 -> k3 -> 1
-        return (
-            [(n_hidden // 2, 8, 4, 0, False)]
-            + [(n_hidden, 3, 2, 0, False)] * (exponent - 4)
-            + [(n_hidden, 3, 1, 0, False)]
-        )
-    raise ValueError(f"unknown encoder {encoder!r}; expected one of {ENCODERS}")
-
-
-def _check_exact(spec: list[LayerSpec], side: int) -> None:
-    size = side
-    for fields, kernel, stride, padding, pool in spec:
-        if (size + 2 * padding - kernel) % stride:
-            raise ValueError(f"layer {fields} fields k{kernel}/s{stride}/p{padding} is not exact at side {size}")
-        size = (size + 2 * padding - kernel) // stride + 1
-        if pool:
-            if size % 2:
-                raise ValueError(f"2x2 max-pool on odd side {size} is not equivariant")
-            size //= 2
-    if size != 1:
-        raise ValueError(f"the encoder ends at {size}x{size}, expected 1x1")
-
-
-class EquiCnnExtractor(BaseFeaturesExtractor):
-    """C4-equivariant image encoder: ``(B, C, S, S)`` -> ``(B, 4 * n_hidden)`` regular features (field-major).
-
-    :param observation_space: a ``Box`` of shape ``(C, S, S)`` (channels first, square).
-    :param n_hidden: ``n``, regular fields of the last layer.
-    :param encoder: ``"reference"`` (stride 1 + max-pool) or ``"strided"`` (NatureCNN budget).
-    :param channels_last: run the convolutions in channels-last memory format (1.6-1.7x faster SAC updates on a
-        2-core CPU, see ``benchmarks/bench_sac_update.py``).
+    Why this and not the plain twin of ``EquiCnnPolicy``: a drop-in SAC must keep what ``"CnnPolicy"`` means to SB3
+    users (``NatureCNN``, any side >= 36, ``features_extractor_kwargs=dict(features_dim=...)``, non-square images);
+    the like-for-like non-equivariant encoder is one keyword away:
+    ``policy_kwargs=dict(features_extractor_class=PlainCnnExtractor)``
+    (:class:`~sb3_symvd.common.torch_layers.PlainCnnExtractor`).
     """
 
     def __init__(
-        self, observation_space: spaces.Box, n_hidden: int = 64, encoder: str = "reference", channels_last: bool = True
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        *args: Any,
+        normalize_images: bool | None = None,
+        **kwargs: Any,
     ):
-        channels, side = check_image_space(observation_space)
-        spec = encoder_spec(encoder, side, n_hidden)
-        _check_exact(spec, side)
-        super().__init__(observation_space, features_dim=N_ROT * spec[-1][0])
-        self.n_fields = spec[-1][0]
-        self.channels_last = channels_last
-        layers: list[nn.Module] = []
-        in_fields = None
-        for fields, kernel, stride, padding, pool in spec:
-            if in_fields is None:
-                layers.append(LiftingConv(channels, fields, kernel, stride, padding))
-            else:
-                layers.append(GroupConv(in_fields, fields, kernel, stride, padding))
-            layers.append(nn.ReLU(inplace=True))
-            if pool:
-                layers.append(nn.MaxPool2d(2))
-            in_fields = fields
-        self.cnn = nn.Sequential(*layers)
-
-    def forward(self, observations: th.Tensor) -> th.Tensor:
-        if self.channels_last:
-            observations = observations.contiguous(memory_format=th.channels_last)
-        return self.cnn(observations).flatten(1)
-
-
-def check_image_space(observation_space: spaces.Space) -> tuple[int, int]:
-    """``(channels, side)`` of a square channels-first image ``Box``; ``ValueError`` otherwise."""
-    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 3:
-        raise ValueError(f"EquiCnnPolicy needs a Box observation space of shape (C, H, W), got {observation_space}")
-    channels, height, width = observation_space.shape
-    if height != width:
-        raise ValueError(
-            f"EquiCnnPolicy needs square images (H == W) for exact C4 equivariance, got (C, H, W) = "
-            f"{observation_space.shape}"
+        if normalize_images is None:
+            normalize_images = is_image_space(observation_space)
+        super().__init__(
+            observation_space, action_space, lr_schedule, *args, normalize_images=normalize_images, **kwargs
         )
-    return channels, height
+
+
+def _image_space(observation_space: spaces.Space, image_key: str | None) -> spaces.Space:
+    """The space the C4 encoder sees: the observation space, or its image key for a ``Dict``."""
+    if isinstance(observation_space, spaces.Dict):
+        return observation_space[find_image_key(observation_space, image_key)]
+    return observation_space
 
 
 def check_action_space(action_space: spaces.Space, layout: ActionLayout) -> None:
@@ -304,7 +256,11 @@ class EquiCritic(ContinuousCritic):
 class EquiCnnPolicy(SACPolicy):
     """SAC policy with a C4-equivariant actor and an invariant twin critic (module docstring has the details).
 
-    :param n_hidden: ``n``, regular fields of the encoder output (the reference Equi-SAC uses 64).
+    Observations: a square ``(C, S, S)`` image ``Box``, or a ``Dict`` with one such image and invariant other keys
+    (then the default encoder is :class:`EquiCombinedExtractor`; alias ``"EquiMultiInputPolicy"``).
+
+    :param n_hidden: ``n``, regular fields of the encoder output (default 64, the reference Equi-SAC's);
+        SB3's ``features_extractor_kwargs=dict(features_dim=d)`` sets ``n = d / 4`` instead (``d`` a multiple of 4).
     :param encoder: ``"reference"`` or ``"strided"`` (see :func:`encoder_spec`).
     :param image_size: if given, the image side the encoder is built for; must match the observation space.
     :param action_layout: the action layout (default ``[p, dx, dy, dz, dtheta]``).
@@ -312,6 +268,9 @@ class EquiCnnPolicy(SACPolicy):
     :param net_arch: hidden widths in regular fields, ``dict(pi=[...], qf=[...])`` or one list for both;
         default ``dict(pi=[], qf=[n_hidden])`` (the reference: 1x1 heads; the critic merges the action into
         ``n_hidden`` fields, group-pools, and maps to Q).
+    :param features_extractor_class: :class:`EquiCnnExtractor` (images) / :class:`EquiCombinedExtractor` (``Dict``)
+        or a subclass; ``features_extractor_kwargs`` go to it (they win over ``n_hidden`` / ``encoder`` /
+        ``channels_last``; ``image_key`` picks the image of a ``Dict``).
     Other arguments are those of :class:`stable_baselines3.sac.policies.SACPolicy`
     (``share_features_extractor=True`` trains the shared encoder with the actor loss only, as in SB3).
     """
@@ -321,35 +280,46 @@ class EquiCnnPolicy(SACPolicy):
         observation_space: spaces.Space,
         action_space: spaces.Box,
         lr_schedule: Schedule,
-        n_hidden: int = 64,
+        n_hidden: int | None = None,
         encoder: str = "reference",
         image_size: int | None = None,
         action_layout: ActionLayout = BULLETARM_LAYOUT,
         channels_last: bool = True,
         net_arch: list[int] | dict[str, list[int]] | None = None,
-        features_extractor_class: type[BaseFeaturesExtractor] = EquiCnnExtractor,
+        features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         features_extractor_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ):
-        _, side = check_image_space(observation_space)
+        extractor_kwargs = dict(features_extractor_kwargs or {})
+        _, side = check_image_space(_image_space(observation_space, extractor_kwargs.get("image_key")))
         if image_size is not None and image_size != side:
             raise ValueError(f"policy_kwargs image_size={image_size} but the observations are {side}x{side}")
         check_action_space(action_space, action_layout)
-        if not issubclass(features_extractor_class, EquiCnnExtractor):
+        expected = EquiCombinedExtractor if isinstance(observation_space, spaces.Dict) else EquiCnnExtractor
+        features_extractor_class = features_extractor_class or expected
+        if not issubclass(features_extractor_class, expected):
             raise ValueError(
-                f"EquiCnnPolicy needs an equivariant features extractor (EquiCnnExtractor or a subclass), got "
-                f"{features_extractor_class.__name__}"
+                f"EquiCnnPolicy needs an equivariant features extractor for {type(observation_space).__name__} "
+                f"observations ({expected.__name__} or a subclass), got {features_extractor_class.__name__}"
             )
-        self.n_hidden, self.encoder, self.image_size = n_hidden, encoder, side
-        self.action_layout, self.channels_last = action_layout, channels_last
+        extractor_n_hidden = extractor_kwargs.get("n_hidden")
+        if n_hidden is not None and extractor_n_hidden is not None and n_hidden != extractor_n_hidden:
+            raise ValueError(
+                f"n_hidden={n_hidden} but features_extractor_kwargs n_hidden={extractor_n_hidden}: pass one of them"
+            )
+        fields = resolve_fields(
+            extractor_n_hidden if n_hidden is None else n_hidden, extractor_kwargs.pop("features_dim", None)
+        )
+        extractor_kwargs.update(n_hidden=fields)
+        self.encoder = extractor_kwargs.setdefault("encoder", encoder)
+        self.channels_last = extractor_kwargs.setdefault("channels_last", channels_last)
+        self.n_hidden, self.image_size, self.action_layout = fields, side, action_layout
         self.symmetry_group = SymmetryGroup(N_ROT, layout=action_layout)
-        extractor_kwargs = dict(n_hidden=n_hidden, encoder=encoder, channels_last=channels_last)
-        extractor_kwargs.update(features_extractor_kwargs or {})
         super().__init__(
             observation_space,
             action_space,
             lr_schedule,
-            net_arch=dict(pi=[], qf=[n_hidden]) if net_arch is None else net_arch,
+            net_arch=dict(pi=[], qf=[fields]) if net_arch is None else net_arch,
             features_extractor_class=features_extractor_class,
             features_extractor_kwargs=extractor_kwargs,
             **kwargs,
@@ -376,5 +346,10 @@ class EquiCnnPolicy(SACPolicy):
         return data
 
 
-#: Policy aliases SymVDSAC adds to (or overrides in) ``SAC.policy_aliases``.
-POLICY_ALIASES: dict[str, type[SACPolicy]] = {"EquiCnnPolicy": EquiCnnPolicy}
+#: Policy aliases SymVDSAC adds to (or overrides in) ``SAC.policy_aliases``; ``"MlpPolicy"`` and
+#: ``"MultiInputPolicy"`` stay SB3's.
+POLICY_ALIASES: dict[str, type[SACPolicy]] = {
+    "CnnPolicy": CnnPolicy,
+    "EquiCnnPolicy": EquiCnnPolicy,
+    "EquiMultiInputPolicy": EquiCnnPolicy,
+}

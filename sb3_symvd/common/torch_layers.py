@@ -1,0 +1,253 @@
+"""Image encoders (SB3 ``BaseFeaturesExtractor`` s): the C4-equivariant one, its plain twin, and the Dict combination.
+
+Both image encoders build the layer list of :func:`encoder_spec` for square ``(C, S, S)`` images and end at 1x1 with
+``n_hidden`` fields, i.e. ``features_dim = 4 * n_hidden`` features (``N_ROT = 4``):
+
+* ``"reference"``: the Equi-SAC stack, stride-1 3x3 convs and 2x2 max-pools. For 128x128 inputs:
+  n/8, n/4, n/2, n fields, each followed by pooling, then 2n (pad 1), n (valid, pool), n (valid) -> 1x1.
+  Other sides ``8 * 2**L`` drop the narrowest pooled stages (64x64: n/4, n/2, n, ...).
+* ``"strided"``: the FLOP budget of SB3's NatureCNN: 8x8 stride 4 (n/2 fields), 3x3 stride 2 (n fields) down to
+  3x3, then 3x3 valid -> 1x1. Exact because ``(side + 2 pad - kernel) % stride == 0`` at every layer; sides 32, 64,
+  128, 256.
+
+SB3's ``features_extractor_kwargs=dict(features_dim=d)`` is honoured exactly: ``d`` must be a multiple of 4 and
+means ``n_hidden = d / 4`` fields (an equivariant output is a whole number of regular fields).
+"""
+
+from __future__ import annotations
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from sb3_symvd.common.equivariant import N_ROT, GroupConv, LiftingConv, RegularLinear
+
+ENCODERS = ("reference", "strided")
+DEFAULT_FIELDS = 64
+
+# One encoder layer: (out_fields, kernel, stride, padding, max_pool_after)
+LayerSpec = tuple[int, int, int, int, bool]
+
+
+def _power_of_two_exponent(value: int) -> int | None:
+    return value.bit_length() - 1 if value > 0 and value & (value - 1) == 0 else None
+
+
+def encoder_spec(encoder: str, side: int, n_hidden: int) -> list[LayerSpec]:
+    """The layer list of an encoder for ``side x side`` images; raises ``ValueError`` when not exact."""
+    if encoder == "reference":
+        levels = _power_of_two_exponent(side // 8) if side % 8 == 0 else None
+        if levels is None or levels < 1:
+            raise ValueError(
+                f"encoder 'reference' needs square images of side 8 * 2**L (16, 32, 64, 128, 256, ...), got {side}"
+            )
+        if n_hidden % 2 ** (levels - 1):
+            raise ValueError(f"encoder 'reference' at side {side} needs n_hidden divisible by {2 ** (levels - 1)}")
+        widths = [n_hidden // 2 ** (levels - 1 - i) for i in range(levels)]
+        return [(w, 3, 1, 1, True) for w in widths] + [
+            (2 * n_hidden, 3, 1, 1, False),
+            (n_hidden, 3, 1, 0, True),
+            (n_hidden, 3, 1, 0, False),
+        ]
+    if encoder == "strided":
+        exponent = _power_of_two_exponent(side)
+        if exponent is None or exponent < 5:
+            raise ValueError(f"encoder 'strided' needs square images whose side is a power of two >= 32, got {side}")
+        if n_hidden % 2:
+            raise ValueError(f"encoder 'strided' needs an even n_hidden, got {n_hidden}")
+        # 2**e -> k8/s4 -> 2**(e-2) - 1 -> k3/s2 ... -> 3 -> k3 -> 1
+        return (
+            [(n_hidden // 2, 8, 4, 0, False)]
+            + [(n_hidden, 3, 2, 0, False)] * (exponent - 4)
+            + [(n_hidden, 3, 1, 0, False)]
+        )
+    raise ValueError(f"unknown encoder {encoder!r}; expected one of {ENCODERS}")
+
+
+def _check_exact(spec: list[LayerSpec], side: int) -> None:
+    size = side
+    for fields, kernel, stride, padding, pool in spec:
+        if (size + 2 * padding - kernel) % stride:
+            raise ValueError(f"layer {fields} fields k{kernel}/s{stride}/p{padding} is not exact at side {size}")
+        size = (size + 2 * padding - kernel) // stride + 1
+        if pool:
+            if size % 2:
+                raise ValueError(f"2x2 max-pool on odd side {size} is not equivariant")
+            size //= 2
+    if size != 1:
+        raise ValueError(f"the encoder ends at {size}x{size}, expected 1x1")
+
+
+def check_image_space(observation_space: spaces.Space) -> tuple[int, int]:
+    """``(channels, side)`` of a square channels-first image ``Box``; ``ValueError`` otherwise."""
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 3:
+        raise ValueError(
+            f"the C4 image encoders need a Box observation space of shape (C, H, W), got {observation_space}"
+        )
+    channels, height, width = observation_space.shape
+    if height != width:
+        raise ValueError(
+            f"the C4 image encoders need square images (H == W) for exact C4 equivariance, got (C, H, W) = "
+            f"{observation_space.shape}"
+        )
+    return channels, height
+
+
+def resolve_fields(n_hidden: int | None = None, features_dim: int | None = None) -> int:
+    """Regular fields ``n`` of an encoder from ``n_hidden`` and/or SB3's ``features_dim`` (``= 4 n``)."""
+    if features_dim is None:
+        fields = DEFAULT_FIELDS if n_hidden is None else n_hidden
+    elif features_dim <= 0 or features_dim % N_ROT:
+        raise ValueError(
+            f"features_dim={features_dim}: the C4 encoders output whole regular fields of {N_ROT} features, so "
+            f"features_dim must be a positive multiple of {N_ROT} (it sets n_hidden = features_dim / {N_ROT})"
+        )
+    else:
+        fields = features_dim // N_ROT
+        if n_hidden is not None and n_hidden != fields:
+            raise ValueError(
+                f"n_hidden={n_hidden} and features_dim={features_dim} disagree: features_dim must be "
+                f"{N_ROT} * n_hidden = {N_ROT * n_hidden} (pass only one of them)"
+            )
+    if fields < 1:
+        raise ValueError(f"n_hidden must be >= 1, got {fields}")
+    return fields
+
+
+class EquiCnnExtractor(BaseFeaturesExtractor):
+    """C4-equivariant image encoder: ``(B, C, S, S)`` -> ``(B, 4 * n_hidden)`` regular features (field-major).
+
+    :param observation_space: a ``Box`` of shape ``(C, S, S)`` (channels first, square).
+    :param n_hidden: ``n``, regular fields of the last layer (default 64).
+    :param encoder: ``"reference"`` (stride 1 + max-pool) or ``"strided"`` (NatureCNN budget).
+    :param channels_last: run the convolutions in channels-last memory format (1.6-1.7x faster SAC updates on a
+        2-core CPU, see ``benchmarks/bench_sac_update.py``).
+    :param features_dim: SB3's name for the output size; sets ``n_hidden = features_dim / 4``.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        n_hidden: int | None = None,
+        encoder: str = "reference",
+        channels_last: bool = True,
+        features_dim: int | None = None,
+    ):
+        channels, side = check_image_space(observation_space)
+        spec = encoder_spec(encoder, side, resolve_fields(n_hidden, features_dim))
+        _check_exact(spec, side)
+        super().__init__(observation_space, features_dim=N_ROT * spec[-1][0])
+        self.n_fields = spec[-1][0]
+        self.channels_last = channels_last
+        layers: list[nn.Module] = []
+        in_fields = None
+        for fields, kernel, stride, padding, pool in spec:
+            if in_fields is None:
+                layers.append(LiftingConv(channels, fields, kernel, stride, padding))
+            else:
+                layers.append(GroupConv(in_fields, fields, kernel, stride, padding))
+            layers.append(nn.ReLU(inplace=True))
+            if pool:
+                layers.append(nn.MaxPool2d(2))
+            in_fields = fields
+        self.cnn = nn.Sequential(*layers)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        if self.channels_last:
+            observations = observations.contiguous(memory_format=th.channels_last)
+        return self.cnn(observations).flatten(1)
+
+
+class PlainCnnExtractor(BaseFeaturesExtractor):
+    """The non-equivariant twin of :class:`EquiCnnExtractor`: ``(B, C, S, S)`` -> ``(B, 4 * n_hidden)``.
+
+    The same layer list (:func:`encoder_spec`) with ordinary convolutions of ``4 * fields`` channels where the
+    equivariant encoder has ``fields`` regular fields (also ``4 * fields`` channels): about the same FLOPs per
+    update and ~4x the free weights (the equivariant kernels are tied across rotations). The like-for-like
+    non-equivariant student of the experiments (``policy_kwargs=dict(features_extractor_class=PlainCnnExtractor)``).
+
+    :param n_hidden: fields of the matching equivariant encoder (default 64).
+    :param encoder: ``"reference"`` (stride 1 + max-pool) or ``"strided"``.
+    :param features_dim: SB3's name for the output size; sets ``n_hidden = features_dim / 4``.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        n_hidden: int | None = None,
+        encoder: str = "reference",
+        features_dim: int | None = None,
+    ):
+        channels, side = check_image_space(observation_space)
+        spec = encoder_spec(encoder, side, resolve_fields(n_hidden, features_dim))
+        _check_exact(spec, side)
+        super().__init__(observation_space, features_dim=N_ROT * spec[-1][0])
+        layers: list[nn.Module] = []
+        in_channels = channels
+        for fields, kernel, stride, padding, pool in spec:
+            layers += [nn.Conv2d(in_channels, N_ROT * fields, kernel, stride, padding), nn.ReLU(inplace=True)]
+            if pool:
+                layers.append(nn.MaxPool2d(2))
+            in_channels = N_ROT * fields
+        layers.append(nn.Flatten())
+        self.cnn = nn.Sequential(*layers)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.cnn(observations)
+
+
+def find_image_key(observation_space: spaces.Dict, image_key: str | None = None) -> str:
+    """The key of the image in a ``Dict`` space: ``image_key`` if given, else its only 3-d ``Box``."""
+    if not isinstance(observation_space, spaces.Dict):
+        raise ValueError(f"expected a Dict observation space, got {observation_space}")
+    if image_key is not None:
+        if image_key not in observation_space.spaces:
+            raise ValueError(f"image_key={image_key!r} is not a key of {list(observation_space.spaces)}")
+        return image_key
+    images = [k for k, s in observation_space.spaces.items() if isinstance(s, spaces.Box) and len(s.shape) == 3]
+    if len(images) != 1:
+        raise ValueError(
+            f"a Dict observation needs exactly one (C, S, S) image Box for the C4 encoder, found {images or 'none'} "
+            f"in {list(observation_space.spaces)}; name it with features_extractor_kwargs=dict(image_key=...)"
+        )
+    return images[0]
+
+
+class EquiCombinedExtractor(BaseFeaturesExtractor):
+    """C4 encoder for ``Dict`` observations: one image key through :class:`EquiCnnExtractor`, every other key
+    (e.g. the gripper state) an invariant input. ``-> (B, 4 * n_hidden)`` regular features.
+
+    Each invariant scalar (after SB3's preprocessing: Box flattened, Discrete one-hot, ...) enters as a regular field
+    that is constant over its 4 rotations, the embedding of the trivial representation in the regular one; one
+    1x1 group layer (+ ReLU) fuses them with the image fields, so that the equivariant heads can depend on them
+    (a linear standard output of a constant field is zero).
+
+    :param image_key: the image's key (default: the only 3-d ``Box``). The other arguments: :class:`EquiCnnExtractor`.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        n_hidden: int | None = None,
+        encoder: str = "reference",
+        channels_last: bool = True,
+        features_dim: int | None = None,
+        image_key: str | None = None,
+    ):
+        key = find_image_key(observation_space, image_key)
+        fields = resolve_fields(n_hidden, features_dim)
+        super().__init__(observation_space, features_dim=N_ROT * fields)
+        self.image_key = key
+        self.image = EquiCnnExtractor(observation_space[key], fields, encoder, channels_last)
+        self.invariant_keys = sorted(k for k in observation_space.spaces if k != key)
+        n_invariant = sum(get_flattened_obs_dim(observation_space[k]) for k in self.invariant_keys)
+        self.fuse = nn.Sequential(RegularLinear(self.image.n_fields + n_invariant, fields), nn.ReLU(inplace=True))
+
+    def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
+        image = self.image(observations[self.image_key])
+        if not self.invariant_keys:
+            return self.fuse(image)
+        invariant = th.cat([observations[k].flatten(1) for k in self.invariant_keys], dim=1)
+        return self.fuse(th.cat([image, invariant.repeat_interleave(N_ROT, dim=1)], dim=1))
