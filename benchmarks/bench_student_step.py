@@ -1,0 +1,270 @@
+"""Time the full student step: ``learn`` with one env step of collection, its teacher label and one SAC update
+(batch 64), for SymVDSAC's CPU preset against SB3's ``SAC`` + ``CnnPolicy`` on the same ``symvd/`` task.
+
+All variants are built in one process and timed in interleaved rounds (each round runs ``--steps`` student steps of
+every variant at every thread count, in rotating order), so the ratios share the machine's load; each ratio is the
+median over rounds of the per-round ratio to the SB3 twin of the same image size and thread count. The per-step time
+is split into the update (``model.train``) and the rest (policy action, teacher label, env step, buffer writes).
+
+The sweep throughput runs two processes in parallel, one torch thread each (how an experiment sweep uses the two
+cores), and reports student steps per second of wall time for the whole machine.
+
+    python benchmarks/bench_student_step.py                       # the README table, JSON to results/bench/
+    python benchmarks/bench_student_step.py --sides 64 --rounds 3 --no-sweep
+    python benchmarks/bench_student_step.py --profile symvdsac-fast-64   # op-level breakdown (1 thread)
+
+Variants: ``symvdsac-fast-<side>`` (``CPU_PRESET_POLICY_KWARGS["fast"]``, planner teacher, symmetric distillation),
+``symvdsac-fast-shared-<side>`` (the same with ``share_features_extractor=True``), ``sb3-cnn-<side>`` (SB3 ``SAC``,
+``CnnPolicy``, float images, ``normalize_images=False``; no teacher).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import statistics
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.logger import Logger
+
+import sb3_symvd  # noqa: F401  (registers the symvd/ ids)
+from sb3_symvd import SymVDSAC
+from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS
+
+TASK = "symvd/BlockPulling-v0"
+BATCH = 64
+LEARNING_STARTS = BATCH  # student steps of collection before the first update (both algorithms)
+RESULTS = Path(__file__).resolve().parent.parent / "results" / "bench"
+
+
+def load() -> str:
+    """The 1/5/15-minute load averages, as ``uptime`` prints them."""
+    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+# -------------------------------------------------------------------------------------------------------- variants
+def make_model(name: str, seed: int = 0) -> BaseAlgorithm:
+    """``<algo>-<side>``: a model on ``TASK`` at that image side, warmed up past ``learning_starts``."""
+    algo, side = name.rsplit("-", 1)
+    env = gym.make(TASK, obs_size=int(side), max_episode_steps=50)
+    common = dict(batch_size=BATCH, buffer_size=10_000, learning_starts=LEARNING_STARTS, seed=seed, device="cpu")
+    if algo == "sb3-cnn":
+        model: BaseAlgorithm = SAC("CnnPolicy", env, policy_kwargs=dict(normalize_images=False), **common)
+    elif algo in ("symvdsac-fast", "symvdsac-fast-shared"):
+        policy_kwargs = dict(CPU_PRESET_POLICY_KWARGS["fast"])
+        if algo.endswith("shared"):
+            policy_kwargs["share_features_extractor"] = True
+        model = SymVDSAC(
+            "EquiCnnPolicy", env, teacher="planner", n_demo_episodes=2, policy_kwargs=policy_kwargs, **common
+        )
+    else:
+        raise ValueError(f"unknown variant {name!r}: expected sb3-cnn-, symvdsac-fast- or symvdsac-fast-shared-<side>")
+    model.set_logger(Logger(None, []))
+    model.learn(LEARNING_STARTS + 4)  # fill the buffer, then a few updates (first-call allocations)
+    _time_updates(model)
+    return model
+
+
+def _time_updates(model: BaseAlgorithm) -> None:
+    """Accumulate the wall time of ``model.train`` in ``model.update_seconds`` (an instance-level wrapper)."""
+    train = type(model).train.__get__(model)
+    model.update_seconds = 0.0  # type: ignore[attr-defined]
+
+    def timed_train(*args: Any, **kwargs: Any) -> None:
+        start = time.perf_counter()
+        train(*args, **kwargs)
+        model.update_seconds += time.perf_counter() - start  # type: ignore[attr-defined]
+
+    model.train = timed_train  # type: ignore[method-assign]
+
+
+def student_steps(model: BaseAlgorithm, steps: int) -> tuple[float, float]:
+    """Wall seconds per student step and the update's share of them, over ``steps`` steps of ``learn``."""
+    model.update_seconds = 0.0  # type: ignore[attr-defined]
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    wall = time.perf_counter() - start
+    return wall / steps, model.update_seconds / steps  # type: ignore[attr-defined]
+
+
+def predict_ms(model: BaseAlgorithm, reps: int = 200) -> float:
+    """Median latency of a single-observation eval-mode ``predict`` (deterministic)."""
+    obs = model.observation_space.sample()
+    model.policy.set_training_mode(False)
+    for _ in range(5):
+        model.predict(obs, deterministic=True)
+    times = []
+    for _ in range(reps):
+        start = time.perf_counter()
+        model.predict(obs, deterministic=True)
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
+def twin(name: str) -> str:
+    return "sb3-cnn-" + name.rsplit("-", 1)[1]
+
+
+# ------------------------------------------------------------------------------------------------------ interleaved
+def interleaved(names: list[str], threads: list[int], rounds: int, steps: int) -> dict[str, Any]:
+    """Per-round ms/step (total and update) of every variant at every thread count; ratios to the SB3 twin."""
+    models = {name: make_model(name) for name in names}
+    runs = [(name, n) for n in threads for name in names]
+    per_round: dict[str, list[dict[str, float]]] = {f"{name}@{n}": [] for name, n in runs}
+    for r in range(rounds):
+        order = runs[r % len(runs) :] + runs[: r % len(runs)]
+        for name, n in order:
+            th.set_num_threads(n)
+            step, update = student_steps(models[name], steps)
+            per_round[f"{name}@{n}"].append({"step_ms": 1e3 * step, "update_ms": 1e3 * update})
+        print(f"round {r + 1}/{rounds} done (load {load()})", flush=True)
+    th.set_num_threads(1)
+    latency = {name: predict_ms(model) for name, model in models.items()}
+    table = {}
+    for name, n in runs:
+        key = f"{name}@{n}"
+        rows = per_round[key]
+        entry: dict[str, Any] = {
+            "variant": name,
+            "threads": n,
+            "step_ms": statistics.median(row["step_ms"] for row in rows),
+            "update_ms": statistics.median(row["update_ms"] for row in rows),
+            "rounds": rows,
+            "predict_ms_1thread": latency[name],
+        }
+        ref = f"{twin(name)}@{n}"
+        if ref in per_round and ref != key:
+            ratios = [a["step_ms"] / b["step_ms"] for a, b in zip(rows, per_round[ref])]
+            entry["ratio_to_sb3"] = statistics.median(ratios)
+            entry["ratio_range"] = [min(ratios), max(ratios)]
+        table[key] = entry
+    return table
+
+
+# ------------------------------------------------------------------------------------------------------------ sweep
+def _sweep_worker(name: str, seed: int, steps: int, barrier: Any, queue: Any) -> None:
+    th.set_num_threads(1)
+    model = make_model(name, seed=seed)
+    barrier.wait()
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    queue.put(time.perf_counter() - start)
+
+
+def sweep(name: str, steps: int, n_procs: int = 2) -> dict[str, Any]:
+    """Two runs of ``name`` in parallel (one torch thread each): student steps/s of the machine, after a barrier."""
+    ctx = mp.get_context("spawn")
+    barrier, queue = ctx.Barrier(n_procs), ctx.Queue()
+    procs = [ctx.Process(target=_sweep_worker, args=(name, seed, steps, barrier, queue)) for seed in range(n_procs)]
+    for proc in procs:
+        proc.start()
+    walls = [queue.get() for _ in procs]
+    for proc in procs:
+        proc.join()
+    return {
+        "variant": name,
+        "processes": n_procs,
+        "steps_per_process": steps,
+        "wall_s": walls,
+        "steps_per_s": n_procs * steps / max(walls),
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------- profile
+def profile(name: str, steps: int) -> None:
+    """torch.profiler op table (self CPU time) of ``steps`` student steps at 1 thread, and the update's share."""
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    th.set_num_threads(1)
+    model = make_model(name)
+    step, update = student_steps(model, steps)
+    print(f"{name}: {1e3 * step:.1f} ms/step, update {1e3 * update:.1f} ms ({100 * update / step:.0f}%), load {load()}")
+    with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
+        student_steps(model, steps)
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=30))
+
+
+# ------------------------------------------------------------------------------------------------------------ output
+def markdown(table: dict[str, Any], sweeps: list[dict[str, Any]]) -> str:
+    lines = [
+        "| variant | threads | ms/step (median) | update ms | rest ms | x SB3 CnnPolicy (median, range) "
+        "| predict ms (1 obs, 1 thread) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for entry in table.values():
+        ratio = (
+            f"{entry['ratio_to_sb3']:.2f} ({entry['ratio_range'][0]:.2f}-{entry['ratio_range'][1]:.2f})"
+            if "ratio_to_sb3" in entry
+            else "1"
+        )
+        lines.append(
+            f"| {entry['variant']} | {entry['threads']} | {entry['step_ms']:.0f} | {entry['update_ms']:.0f} | "
+            f"{entry['step_ms'] - entry['update_ms']:.0f} | {ratio} | {entry['predict_ms_1thread']:.2f} |"
+        )
+    if sweeps:
+        lines += ["", "| sweep: variant x processes (1 thread each) | student steps/s (machine) |", "|---|---|"]
+        lines += [f"| {s['variant']} x {s['processes']} | {s['steps_per_s']:.1f} |" for s in sweeps]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sides", type=int, nargs="+", default=[64, 128])
+    parser.add_argument("--variants", nargs="+", default=["symvdsac-fast", "sb3-cnn"], help="without the -<side>")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=10, help="student steps per variant per round")
+    parser.add_argument("--sweep-steps", type=int, default=100, help="student steps per process in the sweep")
+    parser.add_argument("--no-sweep", action="store_true")
+    parser.add_argument("--profile", metavar="VARIANT", help="print the op-level profile of one variant and exit")
+    parser.add_argument("--json", type=Path, default=RESULTS / "student_step.json")
+    args = parser.parse_args()
+    if args.profile:
+        profile(args.profile, args.steps)
+        return
+    started, load_before = datetime.now(UTC).isoformat(timespec="seconds"), load()
+    names = [f"{v}-{side}" for side in args.sides for v in args.variants]
+    table = interleaved(names, args.threads, args.rounds, args.steps)
+    sweeps: list[dict[str, Any]] = []
+    if not args.no_sweep:
+        sweep_names = [n for n in names if n.endswith("-64")] or names[:1]
+        for name in sweep_names:
+            sweeps.append(sweep(name, args.sweep_steps))
+            print(f"sweep {name}: {sweeps[-1]['steps_per_s']:.1f} steps/s (load {load()})", flush=True)
+    result = {
+        "started": started,
+        "load_before": load_before,
+        "load_after": load(),
+        "cpus": os.cpu_count(),
+        "torch": th.__version__,
+        "python": platform.python_version(),
+        "task": TASK,
+        "batch": BATCH,
+        "rounds": args.rounds,
+        "steps_per_round": args.steps,
+        "results": table,
+        "sweep": sweeps,
+    }
+    print(
+        f"\n{TASK}, batch {BATCH}, {args.rounds} interleaved rounds x {args.steps} steps; load before "
+        f"{load_before}, after {result['load_after']}\n"
+    )
+    print(markdown(table, sweeps))
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"\nwrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
