@@ -245,8 +245,13 @@ def test_configuration_errors():
         student_rows.sum() == 5
         and np.isnan(plain.replay_buffer.teacher_actions[: plain.replay_buffer.pos][student_rows]).all()
     )
-    with pytest.raises(TypeError, match="teacher-labelled replay buffer"):
-        _model(replay_buffer_class=ReplayBuffer)
+    assert type(_model(replay_buffer_class=ReplayBuffer).replay_buffer) is TeacherReplayBuffer  # SB3's, labelled
+
+    class UnlabelledBuffer(ReplayBuffer):
+        pass
+
+    with pytest.raises(ValueError, match="UnlabelledBuffer stores no teacher labels"):
+        _model(replay_buffer_class=UnlabelledBuffer)
 
 
 # ---------------------------------------------------------------------------------------------------------- learning

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import MaybeCallback
@@ -37,7 +37,7 @@ TeacherArg = Teacher | str | dict[str, Any] | None
 
 # SB3's warning when a replay_buffer_class is set together with n_steps > 1 (the mixin sets both itself).
 _NSTEP_IGNORED_WARNING = r"`n_steps=\d+` is ignored because a custom `replay_buffer_class`"
-# SB3's warning before it marks the last row of every env as terminal; the mixin undoes that mark (see _setup_learn).
+# SB3's warning before it marks the last row of every env as terminal, harmless after end_segments (see _setup_learn).
 _TRUNCATION_WARNING = r"The last trajectory in the replay buffer will be truncated"
 
 
@@ -83,24 +83,18 @@ class TeachingMixin:
 
     # ------------------------------------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
-        """Resolve the teacher; with one and no ``replay_buffer_class``, use the teacher-labelled buffer for the
-        observation space and ``n_steps``; then SB3's setup."""
+        """Resolve the teacher; with one, the replay buffer is the teacher-labelled twin of what SAC would use (of
+        ``replay_buffer_class``, or chosen for the observation space and ``n_steps``); then SB3's setup."""
         self._resolve_teacher()
-        chose_buffer = self.teacher is not None and self.replay_buffer_class is None
-        if chose_buffer:
-            self.replay_buffer_class = teacher_buffer_class(self.observation_space, self.n_steps)
-            if self.n_steps > 1:  # what SB3 does for its own NStepReplayBuffer
-                self.replay_buffer_kwargs.update({"n_steps": self.n_steps, "gamma": self.gamma})
+        user_class = self.replay_buffer_class
+        if self.teacher is not None and self.replay_buffer is None:
+            self.replay_buffer_class = teacher_buffer_class(self.observation_space, self.n_steps, user_class)
+            if issubclass(self.replay_buffer_class, NStepReplayBuffer):  # SB3 does this for its own default only
+                self.replay_buffer_kwargs = {"n_steps": self.n_steps, "gamma": self.gamma, **self.replay_buffer_kwargs}
         with warnings.catch_warnings():
-            if chose_buffer:
+            if user_class is None:
                 warnings.filterwarnings("ignore", message=_NSTEP_IGNORED_WARNING)
             super()._setup_model()  # type: ignore[misc]
-        needs_labels = self.n_demo_episodes > 0 or self._labels_online()
-        if self.teacher is not None and needs_labels and not isinstance(self.replay_buffer, TeacherLabelled):
-            raise TypeError(
-                f"a teacher needs a teacher-labelled replay buffer (sb3_symvd.common.buffers, e.g. "
-                f"TeacherReplayBuffer); got replay_buffer_class={type(self.replay_buffer).__name__}"
-            )
 
     def _resolve_teacher(self) -> None:
         """``teacher`` from ``teacher_spec`` or, with neither given, the default teacher of the env's task."""
@@ -207,27 +201,22 @@ class TeachingMixin:
     ) -> tuple[int, BaseCallback]:
         """SB3's setup; then the demonstrations, if not collected yet.
 
-        SB3 resets the env when ``reset_num_timesteps`` (or on the first call). A teacher-labelled buffer then keeps
-        the true next observation of each env's last row (``end_segments``), so the row stays a valid transition.
-        With ``optimize_memory_usage`` SB3 would also mark those rows as terminal (``OffPolicyAlgorithm._setup_learn``
-        sets ``replay_buffer.dones[pos - 1] = True`` for every env, its fix for losing that observation), which
-        would wrongly cut the bootstrap of episodes that did not end: the flags are restored here.
+        SB3 resets the env when ``reset_num_timesteps`` (or on the first call), cutting the running episodes. A
+        teacher-labelled buffer first ends its segments (``end_segments``): each env's last row keeps its true next
+        observation and becomes a time-limit truncation, so it stays non-terminal although, with
+        ``optimize_memory_usage``, ``OffPolicyAlgorithm._setup_learn`` then sets ``replay_buffer.dones[pos - 1] = True``
+        for every env (SB3's guard for a buffer that loses that observation; its warning is silenced here).
         """
         env_reset = reset_num_timesteps or self._last_obs is None  # what BaseAlgorithm._setup_learn decides
-        buffer = self.replay_buffer
-        kept_next_obs = env_reset and isinstance(buffer, TeacherLabelled) and (buffer.full or buffer.pos > 0)
-        if kept_next_obs:
-            buffer.end_segments()
-            last = (buffer.pos - 1) % buffer.buffer_size
-            last_dones = buffer.dones[last].copy()
+        segments_ended = env_reset and isinstance(self.replay_buffer, TeacherLabelled)
+        if segments_ended:
+            self.replay_buffer.end_segments()
         with warnings.catch_warnings():
-            if kept_next_obs:
+            if segments_ended:
                 warnings.filterwarnings("ignore", message=_TRUNCATION_WARNING)
             total_timesteps, callback = super()._setup_learn(  # type: ignore[misc]
                 total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
             )
-        if kept_next_obs:
-            buffer.dones[last] = last_dones
         if self.teacher is not None:
             if env_reset:
                 self.teacher.reset(np.arange(self.n_envs))
