@@ -557,44 +557,22 @@ class TeacherHerReplayBuffer(TeacherDictReplayBuffer, HerReplayBuffer):
     Real transitions keep their labels; relabelled (virtual) transitions are unlabelled (NaN): the teacher acted
     for the episode's own goal, not for the goal HER substitutes, so its action is no target for that goal.
     ``is_demo`` keeps the collected row's flag (who acted is a fact about collection). Samples: real rows first,
-    then virtual ones, as SB3's. The goal keys are stored as given (``compute_reward`` reads them raw); other
-    parameters as SB3's ``HerReplayBuffer`` and :class:`TeacherDictReplayBuffer`.
+    then virtual ones, as SB3's. The goal keys are stored as given (``compute_reward`` reads them raw). Parameters
+    as SB3's ``HerReplayBuffer``, plus ``obs_storage`` / ``obs_bounds`` as :class:`TeacherDictReplayBuffer`'s (all
+    after ``env`` by keyword).
     """
 
     _row_fields = (*TeacherLabelled._row_fields, "infos", "ep_start", "ep_length")
     _row_index_fields = ("ep_start", "_current_ep_start")
 
     def __init__(
-        self,
-        buffer_size: int,
-        observation_space: spaces.Dict,
-        action_space: spaces.Space,
-        env: Any,
-        device: th.device | str = "auto",
-        n_envs: int = 1,
-        optimize_memory_usage: bool = False,
-        handle_timeout_termination: bool = True,
-        obs_storage: str | dict[str, str] = "auto",
-        obs_bounds: tuple[float, float] | dict[str, tuple[float, float]] | None = None,
-        **her_kwargs: Any,
+        self, buffer_size: int, observation_space: spaces.Dict, action_space: spaces.Space, env: Any, **kwargs
     ):
-        super().__init__(
-            buffer_size,
-            observation_space,
-            action_space,
-            device=device,
-            n_envs=n_envs,
-            optimize_memory_usage=optimize_memory_usage,
-            handle_timeout_termination=handle_timeout_termination,
-            obs_storage=obs_storage,
-            obs_bounds=obs_bounds,
-            env=env,
-            **her_kwargs,
-        )
+        super().__init__(buffer_size, observation_space, action_space, env=env, **kwargs)
         if any(self.codecs[key].storage != "auto" for key in HER_GOAL_KEYS):
             raise ValueError(
                 f"{type(self).__name__} stores the goal keys {HER_GOAL_KEYS} as given (compute_reward reads them), "
-                f"got obs_storage={obs_storage!r}"
+                f"got obs_storage={self.obs_storage!r}"
             )
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> TeacherDictReplayBufferSamples:  # type: ignore[override]
