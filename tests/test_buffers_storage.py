@@ -139,7 +139,7 @@ def test_right_size_keeps_every_transition_and_grows_back_up_to_the_size_asked_f
         buf.right_size(0)
 
 
-def test_right_size_of_a_her_buffer_keeps_its_episodes():
+def test_right_size_and_pickle_of_a_her_buffer_keep_its_episodes(tmp_path):
     env = DummyVecEnv([lambda: CounterEnv(0, "dict")])
     space = env.observation_space
     buf = TeacherHerReplayBuffer(100, space, spaces.Box(-1, 1, (3,)), env, device="cpu", n_sampled_goal=1)
@@ -155,6 +155,10 @@ def test_right_size_of_a_her_buffer_keeps_its_episodes():
     assert buf.full
     buf.right_size(100)
     assert buf.buffer_size == 100 and buf.pos == 20
+    save_to_pkl(tmp_path / "her.pkl", buf)  # SB3's save_replay_buffer / load_replay_buffer + set_env
+    buf = load_from_pkl(tmp_path / "her.pkl")
+    buf.set_env(env)
+    assert buf.buffer_size == 100 and buf.ep_length.shape == (100, 1)
     np.random.seed(0)
     samples = buf.sample(64)
     states = samples.observations["vec"].numpy() * 100

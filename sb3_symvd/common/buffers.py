@@ -303,9 +303,10 @@ class TeacherLabelled:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         rows, capacity = state.pop("_pickled_rows", None), state["buffer_size"]
-        for name in ("observations", "next_observations", *self._row_fields):
-            if name in state and rows is not None:  # None: pickled whole (before filled-rows pickling)
-                state[name] = _map_arrays(state[name], lambda a, n=name: _resized(a, rows, capacity, n))
+        if rows is not None:  # None: pickled whole (before filled-rows pickling)
+            for name in ("observations", "next_observations", *self._row_fields):
+                if name in state:
+                    state[name] = _map_arrays(state[name], lambda a, n=name: _resized(a, rows, capacity, n))
         parent = super()
         if hasattr(parent, "__setstate__"):
             parent.__setstate__(state)  # type: ignore[misc]
@@ -319,7 +320,7 @@ class TeacherLabelled:
 
         Call it when a run's length is known (``total_timesteps`` + demonstration steps, an upper bound): SB3
         allocates ``buffer_size`` rows up front, which for a short run (or ``enjoy``) is mostly never written.
-        A full buffer is unrolled first (oldest row first).
+        A full buffer is unrolled first (oldest row first). ``max_buffer_size`` keeps the rows per env asked for.
         """
         if expected_transitions < 1:
             raise ValueError(f"expected_transitions must be >= 1, got {expected_transitions}")
@@ -331,9 +332,10 @@ class TeacherLabelled:
         if rows == self.buffer_size:
             return
         shift = (self.pos + spare) % self.buffer_size if self.full else 0  # oldest row first
+        kept_rows = (np.arange(keep) + shift) % self.buffer_size  # copies only those (np.roll would copy all)
 
         def move(array: np.ndarray, name: str) -> np.ndarray:
-            return _resized(np.roll(array, -shift, axis=0)[:keep], keep, rows, name)
+            return _resized(array[kept_rows], keep, rows, name)
 
         for name, value in self._row_arrays().items():
             setattr(self, name, _map_arrays(value, lambda a, n=name: move(a, n)))
