@@ -67,8 +67,8 @@ def test_vector_maps(g):
 class UnturnedGroupConv(GroupConv):
     """A broken expansion: shifts the rotation index but forgets to turn the kernels."""
 
-    def expand(self) -> th.Tensor:
-        w = th.stack([th.roll(self.weight, shifts=r, dims=2) for r in range(4)], dim=1)
+    def _expand_from(self, weight: th.Tensor) -> th.Tensor:
+        w = th.stack([th.roll(weight, shifts=r, dims=2) for r in range(4)], dim=1)
         return w.reshape(4 * self.out_fields, 4 * self.in_fields, self.kernel_size, self.kernel_size)
 
 
@@ -86,6 +86,43 @@ def test_standard_and_regular_maps_have_all_free_parameters():
     std = RegularToStandard(1, 1)
     assert std.weight.numel() == 2 and std.expand().shape == (2, 4)
     assert th.linalg.matrix_rank(std.expand()) == 2
+
+
+LAYERS = [
+    lambda: LiftingConv(2, 3, 8, 4),
+    lambda: GroupConv(3, 2, 3, 2),
+    lambda: RegularLinear(3, 2),
+    lambda: RegularToStandard(3, 2),
+    lambda: StandardTrivialToRegular(5, BULLETARM_LAYOUT.planar, 3),
+]
+
+
+@pytest.mark.parametrize("make", LAYERS, ids=lambda make: type(make()).__name__)
+def test_indexed_expansion_equals_the_reference_expansion_and_its_gradient(make):
+    """``expand`` (one ``take`` from an index built at construction) is bit-identical to ``_expand_from``."""
+    layer = make()
+    params = layer._filter_params()
+    fast, reference = layer.expand(), layer._expand_from(*params)
+    assert th.equal(fast, reference)
+    probe = th.randn_like(fast)
+    grads = [th.autograd.grad((w * probe).sum(), params) for w in (fast, reference)]
+    for a, b in zip(*grads):
+        th.testing.assert_close(a, b, rtol=0, atol=1e-6)
+
+
+def test_a_gradient_forward_leaves_an_expansion_for_the_next_no_grad_forward():
+    """SAC's ``actor(obs)`` (with gradient) then ``actor(next_obs)`` (without): one expansion per parameter value."""
+    conv = GroupConv(2, 3, 3, 1, 1)
+    x = th.randn(1, 8, 5, 5)
+    conv(x).square().sum().backward()
+    with th.no_grad():
+        reused = conv.weight_full()
+        assert not reused.requires_grad and conv.weight_full() is reused
+        assert th.equal(reused, conv.expand())
+    th.optim.SGD(conv.parameters(), lr=0.1).step()
+    with th.no_grad():
+        assert not th.equal(conv.weight_full(), reused)
+        assert th.equal(conv.weight_full(), conv.expand())
 
 
 def test_eval_cache_is_reused_and_invalidated():

@@ -8,9 +8,13 @@ Conventions (those of :mod:`sb3_symvd.symmetry`):
 * a *standard* field is a channel pair ``(u, v)`` that transforms like ``(dx, dy)``: ``g (u, v) = (-v, u)``;
 * a *trivial* (invariant) channel does not change under ``g`` (apart from turning its map).
 
-Every layer stores free parameters for rotation 0 and expands them into a full filter with the group structure on
-each forward pass. In eval mode the expanded filter is cached and checked against a snapshot of the parameter
-values, so an optimizer step, ``load_state_dict``, a polyak update through ``.data`` or ``.to(device)`` invalidates it.
+Every layer stores free parameters for rotation 0 and expands them into a full filter with the group structure. The
+expansion is written once, readably (``rot90``/``roll``/``stack`` in ``_expand_from``), and run at construction on
+parameter *indices*: what it returns is a fixed signed selection, so each forward builds the filter with one
+``take`` (bit-identical values, one op instead of about ten, and a cheap backward). Forwards that need no gradient
+with respect to the filter (eval ``predict``, SAC's target and next-action passes, a frozen critic) reuse the last
+expansion while a snapshot of the parameter values matches it exactly, so an optimizer step, ``load_state_dict``, a
+polyak update through ``.data`` (which bypasses version counters) or ``.to(device)`` invalidates it.
 """
 
 from __future__ import annotations
@@ -38,10 +42,10 @@ def _rotation_stack(vectors: th.Tensor) -> th.Tensor:
 
 
 class ExpandedFilter(nn.Module):
-    """Base for layers whose filter is expanded from free parameters; caches the expansion in eval mode.
+    """Base for layers whose filter is a fixed signed selection of free parameters (see the module docstring).
 
-    The cache is validated against a snapshot of the parameters' values on every eval forward. Version counters are
-    not enough: SB3's ``polyak_update`` writes through ``param.data``, which bypasses them.
+    Subclasses define :meth:`_expand_from` (the expansion, readable, linear and made of copies and negations only) and
+    :meth:`_filter_params` (its arguments), and call :meth:`_build_expansion` at the end of ``__init__``.
     """
 
     def __init__(self) -> None:
@@ -49,9 +53,37 @@ class ExpandedFilter(nn.Module):
         self._cache: th.Tensor | None = None
         self._snapshot: list[th.Tensor] = []
 
-    def expand(self) -> th.Tensor:
-        """The full filter built from the free parameters (differentiable)."""
+    def _filter_params(self) -> list[nn.Parameter]:
+        """The free parameters the filter is expanded from, in :meth:`_expand_from`'s argument order."""
+        return [self.weight]
+
+    def _expand_from(self, *weights: th.Tensor) -> th.Tensor:
+        """The full filter from free parameter tensors shaped like :meth:`_filter_params` (reference expansion)."""
         raise NotImplementedError
+
+    def _build_expansion(self) -> None:
+        """Run :meth:`_expand_from` on the 1-based parameter indices; store where each filter entry comes from.
+
+        An entry ``+i`` / ``-i`` copies / negates flat parameter ``i - 1``, ``0`` is a structural zero; the source of
+        :meth:`expand` is ``[p]``, or ``[p, -p, 0]`` when there are negations or zeros.
+        """
+        params = self._filter_params()
+        sizes = [p.numel() for p in params]
+        n = sum(sizes)
+        ids = th.arange(1, n + 1, dtype=th.float64).split(sizes)
+        with th.no_grad():
+            codes = self._expand_from(*(i.view(p.shape) for i, p in zip(ids, params))).round().long()
+        self._signed = bool((codes <= 0).any())
+        index = th.where(codes > 0, codes - 1, th.where(codes < 0, n - codes - 1, 2 * n)) if self._signed else codes - 1
+        self.register_buffer("_index", index.to(self._filter_params()[0].device), persistent=False)
+
+    def expand(self) -> th.Tensor:
+        """The full filter built from the free parameters (differentiable; equal to :meth:`_expand_from`'s)."""
+        params = self._filter_params()
+        flat = params[0].reshape(-1) if len(params) == 1 else th.cat([p.reshape(-1) for p in params])
+        if self._signed:
+            flat = th.cat([flat, -flat, flat.new_zeros(1)])
+        return flat.take(self._index)
 
     def _snapshot_matches(self, params: list[nn.Parameter]) -> bool:
         return len(params) == len(self._snapshot) and all(
@@ -60,17 +92,15 @@ class ExpandedFilter(nn.Module):
         )
 
     def weight_full(self) -> th.Tensor:
-        """The expanded filter: fresh in train mode or when gradients are wanted, else cached while the parameter
-        values stay the same."""
-        params = list(self.parameters(recurse=False))
-        if self.training or (th.is_grad_enabled() and any(p.requires_grad for p in params)):
-            self._cache, self._snapshot = None, []
-            return self.expand()
-        with th.no_grad():
-            if self._cache is None or not self._snapshot_matches(params):
-                self._snapshot = [p.detach().clone() for p in params]
-                self._cache = self.expand()
-        return self._cache
+        """The expanded filter: fresh when a gradient with respect to it is wanted, else the last expansion while
+        the parameter values are unchanged (every expansion, with or without gradient, refreshes it)."""
+        params = self._filter_params()
+        wants_grad = th.is_grad_enabled() and any(p.requires_grad for p in params)
+        if not wants_grad and self._cache is not None and self._snapshot_matches(params):
+            return self._cache
+        weight = self.expand()
+        self._cache, self._snapshot = weight.detach(), [p.detach().clone() for p in params]
+        return weight
 
 
 def _init_uniform(weight: th.Tensor, fan_in: int) -> None:
@@ -93,9 +123,10 @@ class LiftingConv(ExpandedFilter):
         self.weight = nn.Parameter(th.empty(out_fields, in_channels, kernel_size, kernel_size))
         self.bias = nn.Parameter(th.zeros(out_fields))
         _init_uniform(self.weight, in_channels * kernel_size**2)
+        self._build_expansion()
 
-    def expand(self) -> th.Tensor:
-        w = th.stack([th.rot90(self.weight, r, dims=(-2, -1)) for r in range(N_ROT)], dim=1)
+    def _expand_from(self, weight: th.Tensor) -> th.Tensor:
+        w = th.stack([th.rot90(weight, r, dims=(-2, -1)) for r in range(N_ROT)], dim=1)
         return w.reshape(N_ROT * self.out_fields, self.in_channels, self.kernel_size, self.kernel_size)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
@@ -130,9 +161,10 @@ class GroupConv(ExpandedFilter):
         self.weight = nn.Parameter(th.empty(out_fields, in_fields, N_ROT, kernel_size, kernel_size))
         self.bias = nn.Parameter(th.zeros(out_fields))
         _init_uniform(self.weight, N_ROT * in_fields * kernel_size**2)
+        self._build_expansion()
 
-    def expand(self) -> th.Tensor:
-        return _expand_group_filter(self.weight)
+    def _expand_from(self, weight: th.Tensor) -> th.Tensor:
+        return _expand_group_filter(weight)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         bias = self.bias.repeat_interleave(N_ROT)
@@ -151,9 +183,10 @@ class RegularLinear(ExpandedFilter):
         self.weight = nn.Parameter(th.empty(out_fields, in_fields, N_ROT))
         self.bias = nn.Parameter(th.zeros(out_fields)) if bias else None
         _init_uniform(self.weight, N_ROT * in_fields)
+        self._build_expansion()
 
-    def expand(self) -> th.Tensor:
-        return _expand_group_filter(self.weight[..., None, None])[..., 0, 0]
+    def _expand_from(self, weight: th.Tensor) -> th.Tensor:
+        return _expand_group_filter(weight[..., None, None])[..., 0, 0]
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         bias = None if self.bias is None else self.bias.repeat_interleave(N_ROT)
@@ -175,10 +208,11 @@ class RegularToStandard(ExpandedFilter):
         self.in_fields, self.out_fields = in_fields, out_fields
         self.weight = nn.Parameter(th.empty(out_fields, in_fields, 2))
         _init_uniform(self.weight, N_ROT * in_fields)
+        self._build_expansion()
 
-    def expand(self) -> th.Tensor:
+    def _expand_from(self, weight: th.Tensor) -> th.Tensor:
         # (F_out, F_in, 4, 2) -> rows (2 f_out + c), columns (4 f_in + r)
-        stack = _rotation_stack(self.weight)
+        stack = _rotation_stack(weight)
         return stack.permute(0, 3, 1, 2).reshape(2 * self.out_fields, N_ROT * self.in_fields)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
@@ -221,11 +255,15 @@ class StandardTrivialToRegular(ExpandedFilter):
         self.bias = nn.Parameter(th.zeros(out_fields))
         for w in (self.weight_standard, self.weight_trivial):
             _init_uniform(w, in_features)
+        self._build_expansion()
 
-    def expand(self) -> th.Tensor:
-        out = self.weight_standard.new_zeros(self.out_fields, N_ROT, self.in_features)
-        out[..., list(self.planar)] = _rotation_stack(self.weight_standard)
-        out[..., list(self.trivial)] = self.weight_trivial[:, None, :].expand(-1, N_ROT, -1)
+    def _filter_params(self) -> list[nn.Parameter]:
+        return [self.weight_standard, self.weight_trivial]
+
+    def _expand_from(self, weight_standard: th.Tensor, weight_trivial: th.Tensor) -> th.Tensor:
+        out = weight_standard.new_zeros(self.out_fields, N_ROT, self.in_features)
+        out[..., list(self.planar)] = _rotation_stack(weight_standard)
+        out[..., list(self.trivial)] = weight_trivial[:, None, :].expand(-1, N_ROT, -1)
         return out.reshape(N_ROT * self.out_fields, self.in_features)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
