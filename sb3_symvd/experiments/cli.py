@@ -1,4 +1,4 @@
-"""``python -m sb3_symvd.experiments run|plot|generalisation``: the paper's sweeps, figures and tables.
+"""python -m sb3_symvd.experiments run|plot|generalisation: the paper's sweeps, figures and tables.
 
 Examples (one command per figure)::
 
@@ -6,18 +6,24 @@ Examples (one command per figure)::
     python -m sb3_symvd.experiments run --experiment adaptive --tasks block_reaching block_pulling --seeds 3
     python -m sb3_symvd.experiments generalisation --tasks block_reaching --seeds 3
     python -m sb3_symvd.experiments plot --results results/cpu/distillation.csv
+
+Exit status: 0 when every run finished, 1 when a run failed after its retries, 2 for bad input (before any run),
+130 when Ctrl-C stopped the sweep (the interrupted runs restart from scratch on the next call).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
 from pathlib import Path
 from typing import Any
 
-from sb3_symvd.experiments.configs import EXPERIMENTS, PRESETS, get_preset
+from sb3_symvd.common.cli import HelpFormatter, plain
+from sb3_symvd.common.hyperparams import check_hyperparams
+from sb3_symvd.experiments.configs import EXPERIMENTS, PRESETS, Preset, get_preset
 from sb3_symvd.experiments.plan import collect, collect_final_evals, plan_runs
 from sb3_symvd.experiments.plotting import (
     generalisation_table,
@@ -49,6 +55,17 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
     return overrides
 
 
+def checked_preset(preset: Preset) -> Preset:
+    """``preset`` with its fields type-checked against :class:`Preset` and its ``algo_kwargs`` against
+    ``SymVDSAC`` (numeric strings converted); raises ``ValueError`` naming the key before any run is planned."""
+    from sb3_symvd import SymVDSAC
+
+    fields = {f.name: getattr(preset, f.name) for f in dataclasses.fields(preset)}
+    checked = check_hyperparams(Preset, fields, what="preset")
+    checked["algo_kwargs"] = check_hyperparams(SymVDSAC, preset.algo_kwargs, what="preset algo_kwargs (SymVDSAC)")
+    return dataclasses.replace(preset, **checked)
+
+
 def _json_dict(text: str) -> dict[str, Any]:
     value = json.loads(text)
     if not isinstance(value, dict):
@@ -60,8 +77,8 @@ def _add_sweep_arguments(parser: argparse.ArgumentParser, default_tasks: list[st
     parser.add_argument("--tasks", nargs="+", default=default_tasks, help="task names (see configs.TASKS)")
     parser.add_argument("--configs", nargs="+", default=None, help="configurations (default: the experiment's)")
     parser.add_argument("--seeds", type=int, default=3, help="number of seeds")
-    parser.add_argument("--first-seed", type=int, default=0)
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    parser.add_argument("--first-seed", type=int, default=0, help="seed of the first run")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu", help="compute preset (configs.PRESETS)")
     parser.add_argument(
         "--set",
         dest="overrides",
@@ -71,26 +88,32 @@ def _add_sweep_arguments(parser: argparse.ArgumentParser, default_tasks: list[st
         help="preset overrides, e.g. total_timesteps=2000 algo_kwargs.batch_size=32",
     )
     parser.add_argument("--out", default=None, help="output folder (default: results/<preset>)")
-    parser.add_argument("--backend", choices=BACKENDS, default="local")
+    parser.add_argument("--backend", choices=BACKENDS, default="local", help="where the runs execute")
     parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (local backend)")
     parser.add_argument("--retries", type=int, default=1, help="retries of a failed run")
     parser.add_argument("--ray-address", default=None, help="Ray cluster address (ray backend; default: local)")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sb3_symvd.experiments", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_symvd.experiments", description=plain(__doc__), formatter_class=HelpFormatter
+    )
     commands = parser.add_subparsers(dest="command", required=True)
 
-    run = commands.add_parser("run", help="run an experiment's configurations x tasks x seeds, then plot")
-    run.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="distillation")
+    run = commands.add_parser(
+        "run", formatter_class=HelpFormatter, help="run an experiment's configurations x tasks x seeds, then plot"
+    )
+    run.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="distillation", help="figure to reproduce")
     _add_sweep_arguments(run, ["block_reaching", "block_pulling"])
 
-    plot = commands.add_parser("plot", help="figures and table from a sweep's CSV")
+    plot = commands.add_parser("plot", formatter_class=HelpFormatter, help="figures and table from a sweep's CSV")
     plot.add_argument("--results", required=True, help="the tidy CSV written by `run`")
     plot.add_argument("--out", default=None, help="output prefix (default: the CSV path without .csv)")
 
     general = commands.add_parser(
-        "generalisation", help="train on restricted initial configurations; evaluate on seen vs rotated ones"
+        "generalisation",
+        formatter_class=HelpFormatter,
+        help="train on restricted initial configurations; evaluate on seen vs rotated ones",
     )
     _add_sweep_arguments(general, ["block_reaching"])
     general.add_argument(
@@ -123,7 +146,7 @@ def write_figures(frame, prefix: Path, title: str) -> list[Path]:
 def _sweep_and_collect(args, experiment: str, **plan_kwargs):
     # every run writes TensorBoard logs: fail here, not in each worker after its model is built
     import_optional("tensorboard", extra="experiments", feature="the experiment runner's TensorBoard logs")
-    preset = get_preset(args.preset).with_overrides(parse_overrides(args.overrides))
+    preset = checked_preset(get_preset(args.preset).with_overrides(parse_overrides(args.overrides)))
     out = Path(args.out or f"results/{args.preset}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     specs = plan_runs(experiment, args.tasks, seeds, preset, out, configs=args.configs, **plan_kwargs)
@@ -138,8 +161,23 @@ def _sweep_and_collect(args, experiment: str, **plan_kwargs):
     return specs, frame, report, out
 
 
+def exit_status(report) -> int:
+    """0: every run finished; 130: Ctrl-C stopped the sweep; 1: a run failed after its retries."""
+    if report.interrupted:
+        return 130
+    return 0 if report.ok else 1
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return _main(args)
+    except ValueError as error:
+        parser.exit(2, f"{parser.prog} {args.command}: error: {error}\n")
+
+
+def _main(args: argparse.Namespace) -> int:
     if args.command == "plot":
         frame = load_results(args.results)
         prefix = Path(args.out) if args.out else Path(args.results).with_suffix("")
@@ -151,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         if not frame.empty:
             for path in write_figures(frame, out / args.experiment, title=args.experiment):
                 print(f"wrote {path}")
-        return 0 if report.ok else 1
+        return exit_status(report)
     # generalisation
     specs, frame, report, out = _sweep_and_collect(
         args,
@@ -167,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         plot_generalisation(final, out / "generalisation.png")
         print(generalisation_table(final))
         print(f"wrote {out / 'generalisation_final.csv'}, {out / 'generalisation.md'}, {out / 'generalisation.png'}")
-    return 0 if report.ok else 1
+    return exit_status(report)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from sb3_symvd.experiments.configs import CONFIGURATIONS  # noqa: E402
-from sb3_symvd.experiments.stats import standard_error, stratified_bootstrap_ci  # noqa: E402
+from sb3_symvd.experiments.stats import mean_se_text, standard_error, stratified_bootstrap_ci  # noqa: E402
 
 REQUIRED = ("config", "task", "seed", "step", "eval_reward")
 COLORS = {"sac": "tab:gray", "naive": "tab:blue", "symvd": "tab:red", "naive_equi": "tab:green"}
@@ -142,9 +142,7 @@ def results_table(frame: pd.DataFrame) -> str:
         cells = [label(config)]
         for task in tasks:
             values = part[part.task == task]["eval_reward"].to_numpy()
-            cells.append(
-                f"{values.mean():.2f} ± {standard_error(values):.2f} (n={values.size})" if values.size else "–"
-            )
+            cells.append(mean_se_text(values))
         strata = [g["eval_reward"].to_numpy() for _, g in part.groupby("task")]
         point, low, high = stratified_bootstrap_ci(strata)
         cells.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
@@ -172,7 +170,7 @@ def generalisation_table(final: pd.DataFrame) -> str:
             cells = [label(config), task.replace("_", " ")]
             for split in splits:
                 values = part[part.split == split]["eval_reward"].to_numpy()
-                cells.append(f"{values.mean():.2f} ± {standard_error(values):.2f} (n={values.size})")
+                cells.append(mean_se_text(values))
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

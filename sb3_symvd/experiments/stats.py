@@ -16,6 +16,17 @@ def standard_error(values: np.ndarray) -> float:
     return float(np.std(values, ddof=1) / np.sqrt(values.size)) if values.size > 1 else 0.0
 
 
+def mean_se_text(values: np.ndarray, digits: int = 2) -> str:
+    """``"0.40 ± 0.05 (n=3)"``: mean ± standard error over seeds; a single seed has no spread to show:
+    ``"0.40 (n=1, no spread)"``; no value: ``"–"``."""
+    values = np.asarray(values, dtype=float)
+    if values.size == 0:
+        return "–"
+    if values.size == 1:
+        return f"{values.mean():.{digits}f} (n=1, no spread)"
+    return f"{values.mean():.{digits}f} ± {standard_error(values):.{digits}f} (n={values.size})"
+
+
 def iqm(values: np.ndarray, axis: int | None = None) -> float | np.ndarray:
     """Interquartile mean of all ``values``, or along ``axis``: sort, drop ``floor(n / 4)`` scores at each end, average
     the rest (the same cut as ``scipy.stats.trim_mean(values, 0.25)``)."""

@@ -10,20 +10,24 @@ from pathlib import Path
 from typing import Any
 
 import sb3_symvd  # noqa: F401  (registers the environments)
+from sb3_symvd.common.cli import HelpFormatter, plain
 from sb3_symvd.teachers.evaluation import evaluate_teacher, make_seeded_vec_env
 from sb3_symvd.teachers.imperfect import BIAS_MODES, CALIBRATABLE, ImperfectTeacher, calibrate
 from sb3_symvd.teachers.registry import make_teacher, parse_teacher_spec
 
 
 def _json(text: str | None) -> dict[str, Any]:
-    return json.loads(text) if text else {}
+    try:
+        return json.loads(text) if text else {}
+    except json.JSONDecodeError as error:
+        raise argparse.ArgumentTypeError(f"not JSON ({error}): {text!r}") from None
 
 
 def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", required=True, help="environment id, e.g. symvd/BlockReaching-v0")
     parser.add_argument("--env-kwargs", type=_json, default={}, help="JSON, e.g. '{\"obs_size\": 64}'")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--n-envs", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode's env")
+    parser.add_argument("--n-envs", type=int, default=1, help="parallel sub-envs")
 
 
 def _write(path: str | None, record: dict[str, Any]) -> None:
@@ -34,7 +38,7 @@ def _write(path: str | None, record: dict[str, Any]) -> None:
         Path(path).write_text(text + "\n")
 
 
-def cmd_calibrate(args: argparse.Namespace) -> None:
+def cmd_calibrate(args: argparse.Namespace) -> int:
     kwargs: dict[str, Any] = {"seed": args.teacher_seed, "bias_mode": args.bias_mode}
     if args.bias is not None:
         kwargs["bias"] = tuple(args.bias)
@@ -74,12 +78,24 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
         )
         record["verification"] = {**check.summary(), "episode_seeds_from": verify_seed}
     _write(args.output, record)
+    if not result.within_tolerance:
+        print(
+            f"calibrate: the best {args.parameter} gives {result.mean_reward:.3f}, not within {args.tolerance} of the "
+            f"target {args.target} (widen --low/--high or raise --max-iterations)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
 
 
-def cmd_train(args: argparse.Namespace) -> None:
+def cmd_train(args: argparse.Namespace) -> int:
+    from sb3_symvd.common.hyperparams import check_hyperparams
+    from sb3_symvd.teachers.policy import algorithm_class
     from sb3_symvd.teachers.train import train_learned_teacher
 
-    algo_kwargs = {"n_demo_episodes": args.demo_episodes, **args.algo_kwargs}
+    algo_kwargs = check_hyperparams(
+        algorithm_class(args.algo), {"n_demo_episodes": args.demo_episodes, **args.algo_kwargs}, what=args.algo
+    )
     _, result = train_learned_teacher(
         args.algo,
         args.env,
@@ -99,16 +115,21 @@ def cmd_train(args: argparse.Namespace) -> None:
     from dataclasses import asdict
 
     _write(None, asdict(result))
+    if not result.reached_threshold:
+        print(f"train: the teacher did not reach the threshold {args.threshold}", file=sys.stderr)
+        return 1
+    return 0
 
 
-def cmd_evaluate(args: argparse.Namespace) -> None:
+def cmd_evaluate(args: argparse.Namespace) -> int:
     teacher = make_teacher(args.teacher)
     env = make_seeded_vec_env(args.env, args.n_envs, args.seed, args.env_kwargs)
     result = evaluate_teacher(teacher, env, args.episodes, progress_bar=True)
     _write(args.output, {"env": args.env, "teacher": repr(teacher), "spec": args.teacher, **result.summary()})
+    return 0
 
 
-def cmd_export(args: argparse.Namespace) -> None:
+def cmd_export(args: argparse.Namespace) -> int:
     from sb3_symvd.teachers.export import export_lerobot
 
     teacher = make_teacher(args.teacher)
@@ -125,9 +146,10 @@ def cmd_export(args: argparse.Namespace) -> None:
     _write(
         None, {"output": args.output, "total_episodes": info["total_episodes"], "total_frames": info["total_frames"]}
     )
+    return 0
 
 
-def cmd_serve(args: argparse.Namespace) -> None:
+def cmd_serve(args: argparse.Namespace) -> int:
     from sb3_symvd.teachers.vla import ActServer, env_planner_handler, observation_policy_handler, vla_handler
 
     if args.openvla:
@@ -139,7 +161,9 @@ def cmd_serve(args: argparse.Namespace) -> None:
         from sb3_symvd.teachers.policy import PolicyTeacher
 
         model = PolicyTeacher(args.policy).model
-        handler = observation_policy_handler(lambda obs: model.predict(obs, deterministic=True)[0])
+        handler = observation_policy_handler(
+            lambda obs: model.predict(obs, deterministic=True)[0], observation_shape=model.observation_space.shape
+        )
         what = f"policy {args.policy} (clients must send the observation)"
     else:
         import gymnasium as gym
@@ -153,14 +177,21 @@ def cmd_serve(args: argparse.Namespace) -> None:
     try:
         server.serve_forever()
     except KeyboardInterrupt:
-        pass
+        print("stopped")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sb3_symvd.teachers", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_symvd.teachers", description=plain(__doc__), formatter_class=HelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("calibrate", help="find the imperfect-planner parameter giving a target mean reward")
+    p = sub.add_parser(
+        "calibrate",
+        formatter_class=HelpFormatter,
+        help="find the imperfect-planner parameter giving a target mean reward",
+    )
     _add_env_arguments(p)
     p.add_argument("--target", type=float, default=0.4)
     p.add_argument("--parameter", choices=CALIBRATABLE, default="epsilon")
@@ -176,7 +207,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", help="write the result (with the make_teacher spec) to this JSON file")
     p.set_defaults(func=cmd_calibrate)
 
-    p = sub.add_parser("train", help="train a DrQ-fD or TD3+BC teacher until its reward reaches the threshold")
+    p = sub.add_parser(
+        "train",
+        formatter_class=HelpFormatter,
+        help="train a DrQ-fD or TD3+BC teacher until its reward reaches the threshold",
+    )
     _add_env_arguments(p)
     p.add_argument("--algo", choices=("drqfd", "td3bc"), required=True)
     p.add_argument("--threshold", type=float, default=0.4)
@@ -190,14 +225,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--verbose", type=int, default=1)
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("evaluate", help="mean reward of any teacher (make_teacher spec) over N episodes")
+    p = sub.add_parser(
+        "evaluate", formatter_class=HelpFormatter, help="mean reward of any teacher (make_teacher spec) over N episodes"
+    )
     _add_env_arguments(p)
     p.add_argument("--teacher", required=True, help='spec: "planner" or JSON, e.g. \'{"kind": "policy", ...}\'')
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--output")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("export", help="write teacher episodes as a LeRobot v3 dataset (front view, instruction)")
+    p = sub.add_parser(
+        "export",
+        formatter_class=HelpFormatter,
+        help="write teacher episodes as a LeRobot v3 dataset (front view, instruction)",
+    )
     _add_env_arguments(p)
     p.add_argument("--teacher", default="planner")
     p.add_argument("--episodes", type=int, default=100)
@@ -206,7 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", required=True)
     p.set_defaults(func=cmd_export)
 
-    p = sub.add_parser("serve", help="serve a policy or a VLA over the OpenVLA /act protocol")
+    p = sub.add_parser(
+        "serve", formatter_class=HelpFormatter, help="serve a policy or a VLA over the OpenVLA /act protocol"
+    )
     group = p.add_mutually_exclusive_group(required=True)
     group.add_argument("--openvla", help="OpenVLA checkpoint directory (in-process, needs transformers + GPU)")
     group.add_argument("--policy", help="saved SB3 model; clients send their observation")
@@ -220,12 +263,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> None:
-    args = build_parser().parse_args(argv)
-    if getattr(args, "teacher", None) is not None:
-        parse_teacher_spec(args.teacher)  # fail on a bad spec before any work
-    args.func(args)
+def main(argv: list[str] | None = None) -> int:
+    """Run one sub-command; returns the exit status (see the README: 0 done, 1 the job failed, 2 bad input)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if getattr(args, "teacher", None) is not None:
+            parse_teacher_spec(args.teacher)  # fail on a bad spec before any work
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as error:
+        parser.exit(2, f"{parser.prog} {args.command}: error: {error}\n")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    sys.exit(main(sys.argv[1:]))

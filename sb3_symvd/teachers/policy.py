@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_symvd.teachers.base import Teacher
@@ -48,6 +49,18 @@ def algorithm_class(algo: str) -> type[BaseAlgorithm]:
         raise ValueError(f"unknown algo {algo!r}; valid: {sorted(ALGOS)}")
     module, name = ALGOS[algo.lower()].split(":")
     return getattr(importlib.import_module(module), name)
+
+
+def load_for_inference(algo_class: type[BaseAlgorithm], path: str | Path, **kwargs: Any) -> BaseAlgorithm:
+    """``algo_class.load(path, **kwargs)`` for acting only: an off-policy model gets a one-row replay buffer.
+
+    A saved model holds no buffer, but SB3's ``load`` builds an empty one of the saved ``buffer_size`` (the CPU
+    preset: 1.3 GB reserved for 20k image transitions); ``predict`` never reads it (rl-zoo3's ``enjoy`` does the same
+    for SB3's own off-policy algorithms).
+    """
+    if issubclass(algo_class, OffPolicyAlgorithm):
+        kwargs.setdefault("buffer_size", 1)
+    return algo_class.load(path, **kwargs)
 
 
 def teacher_metadata_path(model_path: str | Path) -> Path:
@@ -101,7 +114,7 @@ class PolicyTeacher(Teacher):
             if not path.exists():
                 raise FileNotFoundError(f"PolicyTeacher: no saved model at {policy}")
             algo = algo or detect_algo(path)
-            self.model: BaseAlgorithm | None = algorithm_class(algo).load(path, device=device)
+            self.model: BaseAlgorithm | None = load_for_inference(algorithm_class(algo), path, device=device)
             sidecar = teacher_metadata_path(path)
             self.metadata = json.loads(sidecar.read_text()) if sidecar.exists() else {}
             self._fn: Callable[[np.ndarray], np.ndarray] | None = None

@@ -42,6 +42,10 @@ class VLARequestRejected(VLAServerError):
     """The server answered the request with an HTTP 4xx error (retrying will not help)."""
 
 
+class BadRequest(ValueError):
+    """A request lacks or malforms a field its handler needs: the server answers HTTP 400 with this message."""
+
+
 def _decode_action(payload: Any) -> np.ndarray:
     """A server's answer (json-numpy dict, list, double-encoded string, or ``{"action": ...}``) -> float array."""
     if isinstance(payload, str):
@@ -262,7 +266,8 @@ class ActServer:
     """A real HTTP server for the ``/act`` protocol on ``host:port`` (port 0 picks a free one), in a thread.
 
     Use as a context manager, or ``start()`` / ``stop()``; ``url`` is the base URL for ``VLAClient``.
-    Bad requests get HTTP 400 with ``{"error": ...}``, handler failures HTTP 500.
+    Bad requests (not JSON, no ``image`` / ``instruction``, or a :class:`BadRequest` from the handler: a field it
+    needs is missing or malformed) get HTTP 400 with ``{"error": ...}``; other handler failures HTTP 500.
     """
 
     def __init__(self, handler: Handler, host: str = "127.0.0.1", port: int = 0):
@@ -296,6 +301,8 @@ class ActServer:
                     return self._answer(400, json.dumps({"error": f"bad request: {error}"}))
                 try:
                     action = np.asarray(server.handler(payload), dtype=np.float32)
+                except BadRequest as error:
+                    return self._answer(400, json.dumps({"error": f"bad request: {error}"}))
                 except Exception as error:  # noqa: BLE001 - reported to the client
                     return self._answer(500, json.dumps({"error": f"{type(error).__name__}: {error}"}))
                 self._answer(200, json_numpy.dumps(action))
@@ -334,26 +341,43 @@ def vla_handler(backend: Any) -> Handler:
     """Serve a VLA backend (``OpenVLAInProcess`` or anything with ``predict(image, instruction, unnorm_key)``)."""
 
     def handle(payload: dict[str, Any]) -> np.ndarray:
-        image = np.asarray(payload["image"], dtype=np.uint8)
-        return backend.predict(image, payload["instruction"], payload.get("unnorm_key"))
+        image = np.asarray(payload["image"])
+        if image.ndim != 3 or image.shape[-1] != 3 or not np.issubdtype(image.dtype, np.number):
+            raise BadRequest(f"'image' must be a numeric (H, W, 3) array, got {image.dtype} {image.shape}")
+        if not isinstance(payload["instruction"], str):
+            raise BadRequest(f"'instruction' must be a string, got {type(payload['instruction']).__name__}")
+        return backend.predict(image.astype(np.uint8), payload["instruction"], payload.get("unnorm_key"))
 
     return handle
 
 
 def observation_policy_handler(
-    policy: Callable[[np.ndarray], np.ndarray], mapping: VLAActionMapping | None = None
+    policy: Callable[[np.ndarray], np.ndarray],
+    mapping: VLAActionMapping | None = None,
+    observation_shape: tuple[int, ...] | None = None,
 ) -> Handler:
     """Serve an observation-based policy (e.g. ``PolicyTeacher(...).model.predict``); needs ``send_observation``.
 
     ``policy`` maps a batch of observations ``(1, *obs_shape)`` to env actions ``(1, 5)``; the answer is their
-    7-d VLA form through ``mapping``.
+    7-d VLA form through ``mapping``. A request without ``observation``, or with one that is not a numeric array
+    of ``observation_shape`` (when given), is a :class:`BadRequest` (HTTP 400).
     """
     mapping = mapping or VLAActionMapping()
 
     def handle(payload: dict[str, Any]) -> np.ndarray:
         if "observation" not in payload:
-            raise ValueError("this server serves an observation-based policy: send 'observation' (send_observation)")
-        actions = np.asarray(policy(np.asarray(payload["observation"], dtype=np.float32)[None]))
+            raise BadRequest(
+                "this server serves an observation-based policy: send 'observation' (VLATeacher(send_observation="
+                "True), or send_observation: true in a vla_http teacher spec)"
+            )
+        try:
+            observation = np.asarray(payload["observation"], dtype=np.float32)
+        except (TypeError, ValueError):
+            shown = str(payload["observation"])[:80]
+            raise BadRequest(f"'observation' must be a numeric array, got {shown!r}") from None
+        if observation_shape is not None and observation.shape != tuple(observation_shape):
+            raise BadRequest(f"'observation' must have shape {tuple(observation_shape)}, got {observation.shape}")
+        actions = np.asarray(policy(observation[None]))
         return mapping.to_vla(actions.reshape(-1, actions.shape[-1])[:1])
 
     return handle

@@ -21,7 +21,10 @@ import importlib.util
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from functools import partial
+from types import SimpleNamespace
 
+from sb3_symvd.common.cli import HelpFormatter
 from sb3_symvd.extras import install_hint
 from sb3_symvd.zoo.config_files import PRESETS, default_config
 from sb3_symvd.zoo.errors import ZooConfigError
@@ -37,6 +40,7 @@ def plugin_parser() -> argparse.ArgumentParser:
         description="Plugin flags; all other flags are rl-zoo3's (listed below).",
         add_help=False,
         allow_abbrev=False,
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("--preset", choices=PRESETS, default=None, help="zoo_configs preset (default: paper)")
     parser.add_argument(
@@ -77,6 +81,25 @@ def _handover(args: list[str]) -> Iterator[None]:
         sys.argv, rl_zoo3.train.ExperimentManager = saved_argv, saved_manager
 
 
+@contextmanager
+def _loading_without_buffer(algo: str | None) -> Iterator[None]:
+    """rl-zoo3's ``enjoy`` loads SB3's off-policy algorithms with a one-row buffer, but only those it lists by name:
+    load every algorithm through ``load_for_inference`` (the plugin's too) for the duration of the call."""
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_symvd.teachers.policy import load_for_inference
+
+    algo_class = ALGOS.get(algo) if algo else None
+    if algo_class is None:
+        yield
+        return
+    ALGOS[algo] = SimpleNamespace(load=partial(load_for_inference, algo_class))
+    try:
+        yield
+    finally:
+        ALGOS[algo] = algo_class
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Run ``train``, ``optimize`` or ``enjoy`` with ``argv`` (default: ``sys.argv[1:]``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -103,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
         if _flag_value(zoo_args, "-f", "--folder") is None:
             zoo_args += ["-f", "logs"]
-        with _handover(zoo_args):
+        with _handover(zoo_args), _loading_without_buffer(_flag_value(zoo_args, "--algo")):
             enjoy()
         return
 

@@ -17,6 +17,20 @@ import optuna
 import yaml
 from optuna.trial import TrialState
 
+#: Trial system attribute set on a trial failed because its worker died (see ``experiment.fail_dead_trials``).
+STALE_ATTR = "stale"
+#: Optuna's system attribute on a trial whose objective raised.
+_FAIL_REASON_ATTR = "fail_reason"
+#: Fewer complete trials than this: no importance plot; below :data:`RELIABLE_IMPORTANCE_TRIALS`, a warning.
+MIN_IMPORTANCE_TRIALS, RELIABLE_IMPORTANCE_TRIALS = 2, 3
+
+
+def is_stale(trial: optuna.trial.FrozenTrial) -> bool:
+    """A FAIL trial whose worker died: failed by the dead-worker sweep or by Optuna's heartbeat (no reason)."""
+    return trial.state == TrialState.FAIL and (
+        STALE_ATTR in trial.system_attrs or _FAIL_REASON_ATTR not in trial.system_attrs
+    )
+
 
 def open_storage(storage: str) -> str | optuna.storages.BaseStorage:
     """An Optuna storage from rl-zoo3's ``--storage`` string: a ``*.log`` journal file, else an RDB URL."""
@@ -32,13 +46,25 @@ class StudyReport:
 
     n_complete: int
     n_pruned: int
+    n_failed: int = 0
+    n_stale: int = 0
+    n_running: int = 0
     best_value: float | None = None
     best_hyperparams: dict[str, Any] = field(default_factory=dict)
     files: dict[str, Path] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
+    def counts(self) -> str:
+        """``"2 complete, 1 pruned, 1 failed (1 of them stale: its worker died)"``."""
+        text = f"{self.n_complete} complete, {self.n_pruned} pruned, {self.n_failed} failed"
+        if self.n_stale:
+            text += f" ({self.n_stale} of them stale: worker died)"
+        if self.n_running:
+            text += f", {self.n_running} running"
+        return text
+
     def summary(self) -> str:
-        lines = [f"trials: {self.n_complete} complete, {self.n_pruned} pruned"]
+        lines = [f"trials: {self.counts()}"]
         if self.best_value is not None:
             best = ", ".join(
                 f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in self.best_hyperparams.items()
@@ -75,6 +101,7 @@ def _importance_evaluator() -> tuple[optuna.importance.BaseImportanceEvaluator, 
 
 def _save_plots(study: optuna.Study, prefix: Path, report: StudyReport) -> None:
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -83,20 +110,32 @@ def _save_plots(study: optuna.Study, prefix: Path, report: StudyReport) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         ax = optuna_plots.plot_optimization_history(study)
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))  # trial numbers are whole
         path = prefix.with_name(prefix.name + "_history.png")
         ax.figure.savefig(path, bbox_inches="tight")
         plt.close(ax.figure)
         report.files["optimisation history"] = path
-        if report.n_complete < 2:
-            report.notes.append("parameter importances: skipped, they need at least 2 complete trials")
+        if report.n_complete < MIN_IMPORTANCE_TRIALS:
+            report.notes.append(
+                f"parameter importances: skipped, they need at least {MIN_IMPORTANCE_TRIALS} complete trials"
+            )
             return
+        if report.n_complete < RELIABLE_IMPORTANCE_TRIALS:
+            report.notes.append(
+                f"WARNING: parameter importances from {report.n_complete} complete trials are not meaningful "
+                f"(run at least {RELIABLE_IMPORTANCE_TRIALS}, better tens)"
+            )
         evaluator, evaluator_name = _importance_evaluator()
         try:
             ax = optuna_plots.plot_param_importances(study, evaluator=evaluator)
         except (RuntimeError, ValueError) as error:  # e.g. all trials with the same value
             report.notes.append(f"parameter importances: skipped ({evaluator_name}: {error})")
             return
-        ax.set_title(f"Hyperparameter importances, {evaluator_name}")
+        ax.set_title("", loc="left")  # Optuna's own title sits on the left; ours (centre) would overlap it
+        title = f"Hyperparameter importances, {evaluator_name}"
+        if report.n_complete < RELIABLE_IMPORTANCE_TRIALS:
+            title += f"\n(only {report.n_complete} complete trials: not meaningful)"
+        ax.set_title(title)
         path = prefix.with_name(prefix.name + "_importances.png")
         ax.figure.savefig(path, bbox_inches="tight")
         plt.close(ax.figure)
@@ -125,6 +164,9 @@ def write_study_report(
     report = StudyReport(
         n_complete=sum(t.state == TrialState.COMPLETE for t in trials),
         n_pruned=sum(t.state == TrialState.PRUNED for t in trials),
+        n_failed=sum(t.state == TrialState.FAIL for t in trials),
+        n_stale=sum(is_stale(t) for t in trials),
+        n_running=sum(t.state == TrialState.RUNNING for t in trials),
     )
     if report.n_complete == 0:
         report.notes.append("no complete trial yet: no best hyperparameters to write")
@@ -135,7 +177,7 @@ def write_study_report(
         path = prefix.with_name(prefix.name + "_best.yml")
         header = (
             f"# Best of study {study.study_name!r}: trial {best.number}, value {best.value:.6g}, "
-            f"{report.n_complete} complete / {report.n_pruned} pruned trials.\n"
+            f"trials: {report.counts()}.\n"
             f"# Paste this entry into zoo_configs/<algo>.yml (it replaces the entry of the same env id).\n"
         )
         path.write_text(header + best_config_snippet(env_id, base_hyperparams, report.best_hyperparams))
