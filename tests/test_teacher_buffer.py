@@ -1,38 +1,22 @@
-"""TeacherReplayBuffer: labels aligned with their own observation across auto-resets, compact storage, memory."""
+"""Teacher buffers inside SymVDSAC: labels aligned with their own observation across auto-resets and a second
+``learn``, the teacher twin of each SB3 buffer; TeacherReplayBuffer's compact storage and memory."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
+from test_buffers_sampling import CounterEnv, _first_rows, decode
 
 from sb3_symvd import SymVDSAC, Teacher
-from sb3_symvd.common.buffers import TeacherReplayBuffer, TeacherReplayBufferSamples
-
-
-class CounterEnv(gym.Env):
-    """Observation ``[env_id, episode, t] / 100``; episodes of different lengths per env and per episode."""
-
-    def __init__(self, env_id: int = 0):
-        self.env_id, self.episode, self.t = env_id, -1, 0
-        self.observation_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
-
-    def state(self) -> np.ndarray:
-        return np.array([self.env_id, self.episode, self.t], dtype=np.float32) / 100
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.episode, self.t = self.episode + 1, 0
-        return self.state(), {}
-
-    def step(self, action):
-        self.t += 1
-        length = 3 + self.env_id + self.episode % 2
-        truncated = self.t >= length and self.episode % 3 == 0  # some episodes end by time limit
-        terminated = self.t >= length and not truncated
-        return self.state(), 0.0, terminated, truncated, {}
+from sb3_symvd.common.buffers import (
+    TeacherDictReplayBuffer,
+    TeacherHerReplayBuffer,
+    TeacherNStepReplayBuffer,
+    TeacherReplayBuffer,
+    TeacherReplayBufferSamples,
+)
 
 
 class StateTeacher(Teacher):
@@ -44,19 +28,17 @@ class StateTeacher(Teacher):
         self.resets: list[list[int]] = []
 
     def act(self, env, observations):
-        return np.stack(env.env_method("state"))
+        return np.stack(env.env_method("label"))
 
     def reset(self, env_indices):
         self.resets.append(sorted(int(i) for i in env_indices))
 
 
-def _counter_model(n_envs=3, **kwargs):
-    env = make_vec_env(lambda env_id=0: CounterEnv(env_id), n_envs=n_envs, env_kwargs=None)
-    for i in range(n_envs):  # give each sub-env its id
-        env.envs[i].unwrapped.env_id = i
+def _counter_model(n_envs=3, kind="box", **kwargs):
+    env = DummyVecEnv([lambda i=i: CounterEnv(i, kind) for i in range(n_envs)])
     teacher = StateTeacher()
     model = SymVDSAC(
-        "MlpPolicy",
+        "MultiInputPolicy" if kind == "dict" else "MlpPolicy",
         env,
         teacher=teacher,
         distill="naive",
@@ -103,6 +85,35 @@ def test_teacher_action_belongs_to_its_own_observation_across_auto_reset(optimiz
     model.learn(12, reset_num_timesteps=False)
     ended = [np.flatnonzero(buf.dones[row]).tolist() for row in range(start, buf.pos)]
     assert teacher.resets[n_resets:] == [e for e in ended if e]
+
+
+@pytest.mark.parametrize(
+    "kind, kwargs, expected",
+    [
+        ("dict", {}, TeacherDictReplayBuffer),
+        ("box", {"n_steps": 3}, TeacherNStepReplayBuffer),
+        ("dict", {"replay_buffer_class": HerReplayBuffer}, TeacherHerReplayBuffer),
+    ],
+)
+def test_symvd_sac_stores_labels_in_the_teacher_twin_of_each_sb3_buffer(kind, kwargs, expected):
+    model, _ = _counter_model(kind=kind, learning_starts=10, **kwargs)
+    model.learn(30)
+    model.learn(15, reset_num_timesteps=True)  # env reset mid-episode: segments ended, labels still aligned
+    buf = model.replay_buffer
+    assert type(buf) is expected and buf.is_demo.any()
+    rows = buf.pos
+    stored = decode(kind, buf.decode_obs(_first_rows(buf.observations, rows)))
+    np.testing.assert_allclose(buf.teacher_actions[:rows].reshape(-1, 3) * 100, stored, atol=1e-3)
+    if kind == "box":
+        assert model.replay_buffer.n_steps == 3 and model.replay_buffer.gamma == model.gamma
+
+
+def test_symvd_sac_without_a_teacher_keeps_sb3s_plain_her_buffer():
+    env = DummyVecEnv([lambda i=i: CounterEnv(i, "dict") for i in range(3)])
+    with pytest.warns(UserWarning, match="without a teacher"):
+        model = SymVDSAC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, learning_starts=10, batch_size=8)
+    model.learn(20)
+    assert type(model.replay_buffer) is HerReplayBuffer
 
 
 def test_samples_keep_every_sb3_field_in_order():
