@@ -1,5 +1,6 @@
-"""EquiCnnPolicy: exact equivariance of the actor's squashed Gaussian and invariance of the twin critic, before and
-after training and after save/load; the eval-mode filter cache under SB3's train/eval toggling; bad inputs."""
+"""EquiCnnPolicy: exact equivariance of the actor's squashed Gaussian and invariance of the twin critic (image and
+Dict observations), before and after training and after save/load; the eval-mode filter cache under SB3's
+train/eval toggling; SB3's ``features_dim``; the ``CnnPolicy`` alias on float heightmaps; bad inputs."""
 
 from __future__ import annotations
 
@@ -12,10 +13,12 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.torch_layers import NatureCNN
 
-from sb3_symvd.symmetry import DX, DY, ActionLayout
-from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, EquiCnnPolicy
+from sb3_symvd import SymVDSAC
+from sb3_symvd.common.torch_layers import EquiCnnExtractor, EquiCombinedExtractor, PlainCnnExtractor
+from sb3_symvd.symmetry import DX, DY, ActionLayout, GroupElement, SymmetryGroup
+from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, CnnPolicy, EquiCnnPolicy
 
-TOL = dict(atol=2e-5, rtol=1e-5)
+TOL = dict(atol=1e-5, rtol=1e-5)
 TINY = dict(n_hidden=8, encoder="strided")  # 32x32 -> 7 -> 3 -> 1
 SIDE = 32
 
@@ -28,14 +31,14 @@ class DotImageEnv(gym.Env):
 
     def __init__(self, side: int = SIDE, max_steps: int = 8):
         self.side, self.max_steps = side, max_steps
-        self.observation_space = spaces.Box(0.0, 1.0, (2, side, side), np.float32)
+        self.observation_space = self.image_space = spaces.Box(0.0, 1.0, (2, side, side), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
         self._pos = np.zeros(2)
         self._steps = 0
         self._grid = np.mgrid[0:side, 0:side].astype(np.float32)
 
     def _obs(self) -> np.ndarray:
-        obs = np.empty(self.observation_space.shape, np.float32)
+        obs = np.empty(self.image_space.shape, np.float32)
         squared = (self._grid[0] - self._pos[0]) ** 2 + (self._grid[1] - self._pos[1]) ** 2
         obs[0] = np.exp(-squared / 8.0)  # a blob of 2 px standard deviation
         obs[1] = float(self._steps % 2)
@@ -54,6 +57,26 @@ class DotImageEnv(gym.Env):
         return self._obs(), reward, False, self._steps >= self.max_steps, {}
 
 
+class DotDictEnv(DotImageEnv):
+    """:class:`DotImageEnv` as a Dict observation: the image, and invariant extras (a 'gripper' Box of the step
+    parity and a Discrete 'phase'), as a robot env with proprioception would give them."""
+
+    def __init__(self, side: int = SIDE, max_steps: int = 8):
+        super().__init__(side, max_steps)
+        self.observation_space = spaces.Dict(
+            image=self.image_space, gripper=spaces.Box(0.0, 1.0, (2,), np.float32), phase=spaces.Discrete(3)
+        )
+
+    def _obs(self) -> dict:
+        parity = float(self._steps % 2)
+        return dict(image=super()._obs(), gripper=np.array([parity, 1 - parity], np.float32), phase=self._steps % 3)
+
+
+def random_dict_obs(batch: int = 4) -> dict[str, th.Tensor]:
+    """A batch of :class:`DotDictEnv` observations as tensors (the policy one-hot encodes ``phase``)."""
+    return dict(image=th.rand(batch, 2, SIDE, SIDE), gripper=th.rand(batch, 2), phase=th.randint(0, 3, (batch,)))
+
+
 def make_model(**policy_kwargs) -> SAC:
     return SAC(
         EquiCnnPolicy,
@@ -67,17 +90,28 @@ def make_model(**policy_kwargs) -> SAC:
     )
 
 
-def assert_equivariant(policy: EquiCnnPolicy, obs: th.Tensor) -> None:
+Observation = th.Tensor | dict[str, th.Tensor]
+
+
+def transform_obs(group: SymmetryGroup, obs: Observation, g: GroupElement) -> Observation:
+    """``L_g`` on an image, or on the ``"image"`` key of a Dict observation (the other keys are invariant)."""
+    if isinstance(obs, dict):
+        return {**obs, "image": group.transform_image(obs["image"], g)}
+    return group.transform_image(obs, g)
+
+
+def assert_equivariant(policy: EquiCnnPolicy, obs: Observation) -> None:
     """Actor mean, log-std and log-likelihood equivariant; every critic head invariant, for every g in C4."""
     group = policy.symmetry_group
     actor, critic = policy.actor, policy.critic
+    batch = obs["image"].shape[0] if isinstance(obs, dict) else obs.shape[0]
     with th.no_grad():
         mean, log_std, _ = actor.get_action_dist_params(obs)
-        actions = th.rand(obs.shape[0], 5) * 1.8 - 0.9
+        actions = th.rand(batch, 5) * 1.8 - 0.9
         log_prob = actor.action_dist.proba_distribution(mean, log_std).log_prob(actions)
         q_values = critic(obs, actions)
         for g in group.elements:
-            obs_g, actions_g = group.transform_image(obs, g), group.transform_action(actions, g)
+            obs_g, actions_g = transform_obs(group, obs, g), group.transform_action(actions, g)
             mean_g, log_std_g, _ = actor.get_action_dist_params(obs_g)
             assert th.allclose(mean_g, group.transform_action(mean, g), **TOL), g
             swapped = log_std.clone()
@@ -85,7 +119,7 @@ def assert_equivariant(policy: EquiCnnPolicy, obs: th.Tensor) -> None:
                 swapped[:, [DX, DY]] = log_std[:, [DY, DX]]
             assert th.allclose(log_std_g, swapped, **TOL), g
             log_prob_g = actor.action_dist.proba_distribution(mean_g, log_std_g).log_prob(actions_g)
-            assert th.allclose(log_prob_g, log_prob, atol=1e-4, rtol=1e-5), g
+            assert th.allclose(log_prob_g, log_prob, **TOL), g
             for q, q_g in zip(q_values, critic(obs_g, actions_g)):
                 assert th.allclose(q_g, q, **TOL), g
 
@@ -172,8 +206,6 @@ def test_shared_features_extractor_learns_and_stays_equivariant():
 
 
 def test_symvdsac_alias_learns():
-    from sb3_symvd import SymVDSAC
-
     env = DotImageEnv()
     check_env(env)
     model = SymVDSAC(
@@ -182,6 +214,78 @@ def test_symvdsac_alias_learns():
     model.learn(32)
     assert isinstance(model.policy, EquiCnnPolicy)
     assert model.policy.symmetry_group.invariant_mask().tolist() == [1.0, 0.0, 0.0, 1.0, 1.0]
+
+
+def test_dict_observations_are_equivariant_and_use_the_invariant_keys():
+    """Dict obs: the image through the C4 encoder, gripper / phase invariant inputs; exact for every g in C4, and the
+    invariant keys do change the outputs (they are not silently dropped)."""
+    env = DotDictEnv()
+    policy = EquiCnnPolicy(env.observation_space, env.action_space, lambda _: 1e-3, **TINY)
+    assert isinstance(policy.actor.features_extractor, EquiCombinedExtractor)
+    assert policy.actor.features_extractor.invariant_keys == ["gripper", "phase"]
+    obs = random_dict_obs()
+    for training in (False, True):
+        policy.set_training_mode(training)
+        assert_equivariant(policy, obs)
+    with th.no_grad():
+        mean = policy.actor.get_action_dist_params(obs)[0]
+        other = policy.actor.get_action_dist_params({**obs, "gripper": 1 - obs["gripper"]})[0]
+    assert not th.allclose(mean[:, [DX, DY]], other[:, [DX, DY]]), "the planar mean ignores the gripper state"
+
+
+@pytest.mark.parametrize("policy", ["EquiCnnPolicy", "EquiMultiInputPolicy"])
+def test_symvdsac_learns_on_dict_observations_and_reloads(tmp_path, policy):
+    env = DotDictEnv()
+    check_env(env)
+    model = SymVDSAC(policy, env, learning_starts=16, batch_size=8, buffer_size=200, policy_kwargs=TINY, seed=0)
+    model.learn(32)
+    assert isinstance(model.policy, EquiCnnPolicy)
+    obs = random_dict_obs()
+    assert_equivariant(model.policy, obs)
+    model.save(tmp_path / "dict.zip")
+    loaded = SymVDSAC.load(tmp_path / "dict.zip", device="cpu")
+    assert_equivariant(loaded.policy, obs)
+    single = env.reset(seed=2)[0]
+    assert np.allclose(model.predict(single, deterministic=True)[0], loaded.predict(single, deterministic=True)[0])
+
+
+def test_multi_input_policy_stays_sb3s():
+    model = SymVDSAC("MultiInputPolicy", DotDictEnv(), learning_starts=16, batch_size=8, buffer_size=200, seed=0)
+    model.learn(24)
+    assert type(model.policy).__name__ == "MultiInputPolicy"
+
+
+def test_features_dim_sets_regular_fields():
+    """SB3's ``features_extractor_kwargs=dict(features_dim=d)``: ``d / 4`` regular fields, exactly ``d`` features."""
+    space, actions = DotImageEnv().observation_space, DotImageEnv().action_space
+    kwargs = dict(encoder="strided", features_extractor_kwargs=dict(features_dim=32))
+    policy = EquiCnnPolicy(space, actions, lambda _: 1e-3, **kwargs)
+    assert policy.n_hidden == 8 and policy.actor.features_dim == 32
+    assert_equivariant(policy, random_obs())
+    assert PlainCnnExtractor(space, features_dim=32, encoder="strided").features_dim == 32
+    assert EquiCnnExtractor(space, features_dim=16).n_fields == 4
+    with pytest.raises(ValueError, match="multiple of 4"):
+        EquiCnnPolicy(space, actions, lambda _: 1e-3, features_extractor_kwargs=dict(features_dim=30))
+    with pytest.raises(ValueError, match="disagree"):
+        EquiCnnExtractor(space, n_hidden=4, features_dim=32)
+
+
+def test_cnn_policy_takes_float_heightmaps():
+    """``SymVDSAC("CnnPolicy", env)`` on a package task (float heightmaps in [0, 1]): SB3's NatureCNN without the
+    /255 normalisation; uint8 images keep it; an explicit ``normalize_images=True`` is SB3's (NatureCNN asserts)."""
+    from sb3_symvd.envs import make_env
+
+    env = make_env("BlockReaching", obs_size=64, max_episode_steps=8)
+    model = SymVDSAC("CnnPolicy", env, distill="naive", n_demo_episodes=1, batch_size=8, buffer_size=100, seed=0)
+    model.learn(16)
+    assert isinstance(model.policy, CnnPolicy) and isinstance(model.actor.features_extractor, NatureCNN)
+    assert model.policy.normalize_images is False
+    assert model.logger.name_to_value["train/distill_loss"] > 0
+    env.close()
+    uint8 = spaces.Box(0, 255, (1, 40, 40), np.uint8)
+    assert CnnPolicy(uint8, spaces.Box(-1, 1, (5,)), lambda _: 1e-3).normalize_images is True
+    with pytest.raises(AssertionError, match="normalize_images=False"):
+        CnnPolicy(env.observation_space, spaces.Box(-1, 1, (5,)), lambda _: 1e-3, normalize_images=True)
 
 
 @pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
@@ -221,6 +325,25 @@ def test_bad_inputs_raise_clear_errors(obs_shape, action_space, kwargs, message)
     obs_space = spaces.Box(0, 1, obs_shape, np.float32)
     with pytest.raises(ValueError, match=message):
         EquiCnnPolicy(obs_space, action_space, lambda _: 1e-3, **kwargs)
+
+
+IMAGE = spaces.Box(0, 1, (2, SIDE, SIDE), np.float32)
+
+
+@pytest.mark.parametrize(
+    "obs_space, kwargs, message",
+    [
+        (spaces.Dict(gripper=spaces.Box(0, 1, (2,))), TINY, "exactly one .* image Box.*none"),
+        (spaces.Dict(a=IMAGE, b=IMAGE), TINY, "exactly one .* found \\['a', 'b'\\].*image_key"),
+        (spaces.Dict(a=IMAGE), dict(TINY, features_extractor_kwargs=dict(image_key="rgb")), "image_key='rgb'"),
+        (spaces.Dict(a=IMAGE), dict(TINY, features_extractor_class=EquiCnnExtractor), "EquiCombinedExtractor"),
+        (IMAGE, dict(TINY, features_extractor_class=EquiCombinedExtractor), "EquiCnnExtractor"),
+        (IMAGE, dict(TINY, features_extractor_kwargs=dict(n_hidden=16)), "n_hidden=8 but"),
+    ],
+)
+def test_bad_dict_inputs_raise_clear_errors(obs_space, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        EquiCnnPolicy(obs_space, spaces.Box(-1, 1, (5,)), lambda _: 1e-3, **kwargs)
 
 
 @pytest.mark.slow
