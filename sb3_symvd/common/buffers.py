@@ -30,6 +30,7 @@ observation of every episode aside, so it also works with ``handle_timeout_termi
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -343,13 +344,13 @@ class TeacherLabelled:
         self.buffer_size, self.pos = rows, stored % rows
         self.full = stored == rows
 
-    def _remap_rows(self, new_row: Any) -> None:
+    def _remap_rows(self, new_row: Callable[[Any], Any]) -> None:
         """Rewrite stored row indices after :meth:`right_size` unrolled the buffer (``new_row(old) -> new``)."""
         for name in self._row_index_fields:
             setattr(self, name, new_row(getattr(self, name)))
 
 
-def _map_arrays(value: Any, fn: Any) -> Any:
+def _map_arrays(value: Any, fn: Callable[[np.ndarray], np.ndarray]) -> Any:
     """``fn`` applied to an array, or to each array of an observation dict."""
     return {key: fn(array) for key, array in value.items()} if isinstance(value, dict) else fn(value)
 
@@ -463,7 +464,7 @@ class TeacherReplayBuffer(TeacherLabelled, ReplayBuffer):
             if key in self._episode_end_obs:
                 samples.next_observations[k] = self.to_torch(self._normalize_obs(self._episode_end_obs[key], env))
 
-    def _remap_rows(self, new_row: Any) -> None:
+    def _remap_rows(self, new_row: Callable[[Any], Any]) -> None:
         super()._remap_rows(new_row)
         self._episode_end_obs = {(int(new_row(r)), e): v for (r, e), v in self._episode_end_obs.items()}
 
