@@ -207,6 +207,12 @@ class TeachingMixin:
         ``optimize_memory_usage``, ``OffPolicyAlgorithm._setup_learn`` then sets ``replay_buffer.dones[pos - 1] = True``
         for every env (SB3's guard for a buffer that loses that observation; its warning is silenced here).
         """
+        demos_due = not self.demos_collected and self.n_demo_episodes > 0
+        if self.teacher is None and self.teacher_source == "argument" and (demos_due or self._labels_online()):
+            raise ValueError(
+                f"{type(self).__name__} needs a teacher: this model's was given as an instance, which is not saved "
+                "with the model; pass teacher=... to load"
+            )
         env_reset = reset_num_timesteps or self._last_obs is None  # what BaseAlgorithm._setup_learn decides
         segments_ended = env_reset and isinstance(self.replay_buffer, TeacherLabelled)
         if segments_ended:
@@ -221,7 +227,7 @@ class TeachingMixin:
             if env_reset:
                 self.teacher.reset(np.arange(self.n_envs))
             self.logger.record("teacher/spec", self.teacher_description, exclude="stdout")
-            if not self.demos_collected and self.n_demo_episodes > 0:
+            if demos_due:
                 self.collect_demonstrations(self.n_demo_episodes, progress_bar=progress_bar)
         return total_timesteps, callback
 

@@ -264,29 +264,6 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
             # not range-checked: a perfect teacher gives an unreachable target, which keeps lambda at its clip
             self.lambda_controller.target_reward = self.target_alpha * self.teacher_reward
 
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, BaseCallback]:
-        if self.distill != "none" and self.teacher is None and self.teacher_source == "argument":
-            raise ValueError(
-                f"distill={self.distill!r} needs a teacher: this model's was given as an instance, which is not saved "
-                "with the model; pass teacher=... to load"
-            )
-        total_timesteps, callback = super()._setup_learn(
-            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-        )
-        if self._uses_pd_controller() and self.lambda_controller.target_reward is None:
-            raise ValueError(
-                "lambda_schedule='pd' needs R_target: pass target_reward=..., or n_demo_episodes > 0 to measure "
-                "the teacher (R_target = target_alpha * teacher_reward)"
-            )
-        return total_timesteps, callback
-
     def _uses_pd_controller(self) -> bool:
         return self.lambda_schedule == "pd" and self._distilling()
 
@@ -294,6 +271,11 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         """SB3's callback setup, plus the :class:`LambdaCallback` driving the PD controller (after the user's)."""
         if self._uses_pd_controller():
+            if self.lambda_controller.target_reward is None and (self.demos_collected or self.n_demo_episodes == 0):
+                raise ValueError(
+                    "lambda_schedule='pd' needs R_target: pass target_reward=..., or n_demo_episodes > 0 to measure "
+                    "the teacher (R_target = target_alpha * teacher_reward)"
+                )
             callbacks = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
             callbacks = [c if isinstance(c, BaseCallback) else ConvertCallback(c) for c in callbacks]
             lambda_callback = LambdaCallback(
