@@ -1,4 +1,5 @@
-"""Image encoders (SB3 ``BaseFeaturesExtractor`` s): the C4-equivariant one, its plain twin, and the Dict combination.
+"""Image encoders (SB3 ``BaseFeaturesExtractor`` s): the C4-equivariant one, its plain twin, the Dict combination, and
+DrQ's encoder (:class:`DrQEncoder`, used by DrQ-fD and TD3+BC).
 
 Both image encoders build the layer list of :func:`encoder_spec` for square ``(C, S, S)`` images and end at 1x1 with
 ``n_hidden`` fields, i.e. ``features_dim = 4 * n_hidden`` features (``N_ROT = 4``):
@@ -251,3 +252,33 @@ class EquiCombinedExtractor(BaseFeaturesExtractor):
             return self.fuse(image)
         invariant = th.cat([observations[k].flatten(1) for k in self.invariant_keys], dim=1)
         return self.fuse(th.cat([image, invariant.repeat_interleave(N_ROT, dim=1)], dim=1))
+
+
+class DrQEncoder(BaseFeaturesExtractor):
+    """DrQ's encoder: four 3x3 convolutions (``channels`` each; DrQ's strides ``(2, 1, 1, 1)``), a linear layer,
+    LayerNorm, tanh.
+
+    Takes ``(B, C, H, W)`` float observations as they are (no division by 255). ``strides=(2, 2, 1, 1)`` and
+    ``channels=16`` cut the cost about 15x, a preset for CPUs.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        features_dim: int = 50,
+        channels: int = 32,
+        strides: tuple[int, int, int, int] = (2, 1, 1, 1),
+    ):
+        super().__init__(observation_space, features_dim)
+        layers: list[nn.Module] = []
+        in_channels = observation_space.shape[0]
+        for stride in strides:
+            layers += [nn.Conv2d(in_channels, channels, 3, stride=stride), nn.ReLU()]
+            in_channels = channels
+        self.convs = nn.Sequential(*layers, nn.Flatten())
+        with th.no_grad():
+            n_flat = self.convs(th.zeros(1, *observation_space.shape)).shape[1]
+        self.head = nn.Sequential(nn.Linear(n_flat, features_dim), nn.LayerNorm(features_dim), nn.Tanh())
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.head(self.convs(observations))

@@ -16,7 +16,7 @@ from torch.nn import functional as F
 
 from sb3_symvd.common.distillation import distillation_loss
 from sb3_symvd.common.teaching import TeacherArg, TeachingMixin, image_buffer_defaults
-from sb3_symvd.drqfd.policies import DrQEncoder
+from sb3_symvd.common.torch_layers import DrQEncoder
 
 
 class TD3BCCnnPolicy(CnnPolicy):
