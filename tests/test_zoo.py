@@ -26,8 +26,10 @@ from sb3_symvd.drqfd import DrQfD
 from sb3_symvd.experiments.configs import TASKS
 from sb3_symvd.td3bc import TD3BC
 from sb3_symvd.teachers import parse_teacher_spec
+from sb3_symvd.teachers import policy as policy_module
 from sb3_symvd.zoo import PDSearchSpace, ZooConfigError, parse_search_space, register
 from sb3_symvd.zoo.cli import main
+from sb3_symvd.zoo.errors import ZooRunError
 from sb3_symvd.zoo.make_configs import main as make_configs_main
 from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS
 from sb3_symvd.zoo.report import open_storage
@@ -151,28 +153,71 @@ def test_bad_input_fails_before_anything_is_built(tmp_path):
 
     with pytest.raises(ZooConfigError, match="no hyperparameter sampler for algo 'naive_sac_const'"):
         main(["optimize", "--algo", "naive_sac_const", "--env", ENV_ID, "-f", str(logs), "--preset", "cpu"])
+
+    # types and names: checked against SymVDSAC's signature before the env, the buffer or a demonstration
+    with pytest.raises(ZooConfigError, match=r"n_demo_episodes='twenty' \(str\): expected int"):
+        main([*base, "-conf", str(small_config(tmp_path, n_demo_episodes="twenty"))])
+    with pytest.raises(ZooConfigError, match=r"has no parameter 'kpp': did you mean 'kp'"):
+        main([*base, "-conf", str(small_config(tmp_path, kpp=1e-4))])
+    with pytest.raises(ZooConfigError, match=r"n_timesteps='many'"):
+        main([*base, "-conf", str(small_config(tmp_path, n_timesteps="many"))])
+
+    # search ranges outside the lambda controller's limits: refused before the first trial
+    optimize = ["optimize", *base[1:], "-conf", str(small_config(tmp_path)), *TRIAL_FLAGS, "--n-trials", "1"]
+    with pytest.raises(ZooConfigError, match=r"lambda_max=0\.1,0\.5: lambda_max=0\.1 .*lambda_init=1"):
+        main([*optimize, "--search-space", "lambda_max=0.1,0.5"])
+    with pytest.raises(ZooConfigError, match=r"ema_factor=0\.5,2: ema_factor=2 .*\(0, 1\]"):
+        main([*optimize, "--search-space", "ema_factor=0.5,2"])
+    assert not (logs / "symvd_sac" / "optuna.db").exists(), "a study was created"
     assert not run_dirs(logs, "symvd_sac") and not run_dirs(logs, "naive_sac_const"), "a run folder was created"
 
 
-# ------------------------------------------------------------------------------------------- train, enjoy, tune
-def test_train_from_yaml_then_enjoy(tmp_path, capsys):
+def test_optimize_with_no_complete_trial_fails(tmp_path, capsys):
     logs = tmp_path / "logs"
-    config = small_config(tmp_path)
+    config = small_config(tmp_path, distill_mask=[1, 0, 0])  # passes the type check, fails when the model is built
+    command = ["optimize", "--algo", "symvd_sac", "--env", ENV_ID, "-conf", str(config), "-f", str(logs)]
+    with pytest.raises(ZooRunError, match=r"no trial .* completed \(0 complete, 0 pruned, 1 failed\).*distill mask"):
+        main([*command, *ZOO_FLAGS, *TRIAL_FLAGS, "--n-trials", "1"])
+    assert "trials: 0 complete, 0 pruned, 1 failed" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------------------- train, enjoy, tune
+def test_train_from_yaml_then_enjoy(tmp_path, capsys, monkeypatch):
+    logs = tmp_path / "logs"
+    config = small_config(tmp_path, kp="3e-5")
+    assert "kp: 3e-5\n" in config.read_text()  # as the README writes it, which YAML 1.1 reads as a string
     # --eval-freq: rl-zoo3's EvalCallback must get the YAML's env_kwargs too (rl-zoo3 2.9.2 alone drops them)
-    main(["train", "--algo", "symvd_sac", "--env", ENV_ID, "-conf", str(config), "-f", str(logs), *ZOO_FLAGS])
+    flags = ["-conf", str(config), "-f", str(logs), *ZOO_FLAGS, "--save-freq", "100", "--save-replay-buffer"]
+    main(["train", "--algo", "symvd_sac", "--env", ENV_ID, *flags])
     (run,) = run_dirs(logs, "symvd_sac")
     model_path = run / f"{ENV_ID.replace('/', '-')}.zip"
     model = SymVDSAC.load(model_path, device="cpu")
+    assert model.lambda_controller.kp == 3e-5
+    # rl-zoo3's --save-replay-buffer: the final model and every checkpoint carry the buffer
+    assert (run / "replay_buffer.pkl").is_file()
+    assert sorted(p.name for p in run.glob("rl_model_replay_buffer_*")) == [
+        "rl_model_replay_buffer_100_steps.pkl",
+        "rl_model_replay_buffer_200_steps.pkl",
+    ]
     assert model.num_timesteps == SMALL["n_timesteps"]
     assert (model.distill, model.lambda_schedule) == ("symmetric", "pd")
     assert model.teacher_reward is not None  # the 2 demonstration episodes were collected
     assert len(np.load(run / "evaluations.npz")["timesteps"]) == 2  # evaluated at 100 and 200 steps
 
     capsys.readouterr()
+    loaded, load_for_inference = [], policy_module.load_for_inference
+
+    def recording_load(algo_class, path, **kwargs):
+        loaded.append(load_for_inference(algo_class, path, **kwargs))
+        return loaded[-1]
+
+    monkeypatch.setattr(policy_module, "load_for_inference", recording_load)
     main(["enjoy", "--algo", "symvd_sac", "--env", ENV_ID, "-f", str(logs), "--no-render", "-n", "60"])
     out = capsys.readouterr().out
     assert f"Loading {model_path}" in out
     assert "Episode Length" in out  # at least one full episode ran
+    (enjoyed,) = loaded
+    assert enjoyed.replay_buffer.buffer_size == 1  # enjoy builds no SAC-sized buffer
 
 
 def test_optimize_two_trials_in_default_sqlite_storage(tmp_path):

@@ -36,7 +36,7 @@ from sb3_symvd.experiments.locks import is_alive, this_process
 from sb3_symvd.extras import missing_extra
 from sb3_symvd.zoo.errors import ZooConfigError, ZooRunError
 from sb3_symvd.zoo.registry import RL_ZOO3_FEATURE
-from sb3_symvd.zoo.report import STALE_ATTR, open_storage, write_study_report
+from sb3_symvd.zoo.report import ERROR_ATTR, STALE_ATTR, open_storage, write_study_report
 from sb3_symvd.zoo.sampler import PDSearchSpace
 
 try:  # this module extends rl-zoo3's ExperimentManager: it cannot exist without rl-zoo3
@@ -189,7 +189,7 @@ def storage_with_heartbeat(storage: str) -> str | optuna.storages.BaseStorage:
         opened,
         heartbeat_interval=HEARTBEAT_INTERVAL_S,
         grace_period=HEARTBEAT_GRACE_S,
-        failed_trial_callback=_report_stale_trial,
+        heartbeat_stale_trial_callback=_report_stale_trial,
     )
 
 
@@ -259,7 +259,13 @@ class ZooExperimentManager(ExperimentManager):
 
     def objective(self, trial: optuna.Trial) -> float:
         trial.set_user_attr(WORKER_ATTR, this_process())  # lets the next worker fail this trial if we die
-        return super().objective(trial)
+        try:
+            return super().objective(trial)
+        except optuna.TrialPruned:
+            raise
+        except Exception as error:
+            trial.set_user_attr(ERROR_ATTR, f"{type(error).__name__}: {error}"[:500])  # failed, not stale
+            raise
 
     @contextmanager
     def _heartbeat_study(self) -> Iterator[None]:

@@ -19,17 +19,15 @@ from optuna.trial import TrialState
 
 #: Trial system attribute set on a trial failed because its worker died (see ``experiment.fail_dead_trials``).
 STALE_ATTR = "stale"
-#: Optuna's system attribute on a trial whose objective raised.
-_FAIL_REASON_ATTR = "fail_reason"
+#: Trial user attribute holding the error of a trial whose objective raised (``experiment.ZooExperimentManager``).
+ERROR_ATTR = "error"
 #: Fewer complete trials than this: no importance plot; below :data:`RELIABLE_IMPORTANCE_TRIALS`, a warning.
 MIN_IMPORTANCE_TRIALS, RELIABLE_IMPORTANCE_TRIALS = 2, 3
 
 
 def is_stale(trial: optuna.trial.FrozenTrial) -> bool:
-    """A FAIL trial whose worker died: failed by the dead-worker sweep or by Optuna's heartbeat (no reason)."""
-    return trial.state == TrialState.FAIL and (
-        STALE_ATTR in trial.system_attrs or _FAIL_REASON_ATTR not in trial.system_attrs
-    )
+    """A FAIL trial whose worker died: failed by the dead-worker sweep or by Optuna's heartbeat (no error)."""
+    return trial.state == TrialState.FAIL and (STALE_ATTR in trial.system_attrs or ERROR_ATTR not in trial.user_attrs)
 
 
 def open_storage(storage: str) -> str | optuna.storages.BaseStorage:

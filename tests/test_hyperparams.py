@@ -1,0 +1,89 @@
+"""Typed validation of keyword arguments (sb3_symvd.common.hyperparams) against the real constructors."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import yaml
+
+from sb3_symvd import SymVDSAC
+from sb3_symvd.common import hyperparams
+from sb3_symvd.common.hyperparams import check_hyperparams, coerce, constructor_hints
+from sb3_symvd.drqfd import DrQfD
+from sb3_symvd.experiments.configs import Preset
+from sb3_symvd.td3bc import TD3BC
+
+
+@pytest.fixture
+def fresh_note(monkeypatch):
+    """The YAML note is given once per process: reset it for the test."""
+    monkeypatch.setattr(hyperparams, "_yaml_note_given", False)
+
+
+def test_yaml_1_1_numbers_arrive_as_strings_and_are_converted_with_one_note(fresh_note):
+    entry = yaml.safe_load("kp: 3e-5\nbuffer_size: 1e5\nkd: 1.0e-4\nent_coef: auto")
+    assert entry["kp"] == "3e-5" and entry["buffer_size"] == "1e5"  # the pitfall itself
+    with pytest.warns(UserWarning, match=r"YAML 1\.1.*3e-5"):
+        checked = check_hyperparams(SymVDSAC, entry)
+    assert checked == {"kp": 3e-5, "buffer_size": 100_000, "kd": 1e-4, "ent_coef": "auto"}
+    assert isinstance(checked["buffer_size"], int)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the second conversion is silent
+        assert check_hyperparams(SymVDSAC, {"lambda_max": "2"}) == {"lambda_max": 2.0}
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("n_demo_episodes", "twenty", r"n_demo_episodes='twenty' \(str\): expected int"),
+        ("n_demo_episodes", 2.5, r"n_demo_episodes=2\.5 \(float\): expected int"),
+        ("kp", "fast", r"kp='fast' \(str\): expected float"),
+        ("use_sde", "yes", r"use_sde='yes' \(str\): expected bool"),
+        ("gamma", [0.99], r"gamma=\[0\.99\] \(list\): expected float"),
+        ("train_freq", [1, "step", 3], r"expected int \| tuple\[int, str\]"),
+        ("distill_mask", [1, "x"], r"distill_mask=\[1, 'x'\] \(list\): expected list\[float\] \| None"),
+        ("policy_kwargs", "net_arch=[64]", r"expected dict\[str, any\] \| None"),
+        ("buffer_size", True, r"expected int"),
+    ],
+)
+def test_wrong_types_name_key_value_and_expected_type(key, value, message):
+    with pytest.raises(ValueError, match=message):
+        check_hyperparams(SymVDSAC, {key: value})
+
+
+def test_unknown_keys_list_close_matches_in_one_line():
+    with pytest.raises(ValueError, match=r"^SymVDSAC has no parameter 'lamda_max': did you mean 'lambda_max'") as err:
+        check_hyperparams(SymVDSAC, {"lamda_max": 2.0})
+    assert "\n" not in str(err.value)
+    with pytest.raises(ValueError, match=r"has no parameter 'zzz': it takes .*batch_size"):
+        check_hyperparams(SymVDSAC, {"zzz": 1})
+
+
+def test_constructors_passing_kwargs_on_are_checked_along_the_mro():
+    assert {"bc_coef", "image_pad", "buffer_size", "ent_coef"} <= set(constructor_hints(DrQfD))
+    assert {"alpha", "policy_delay", "target_policy_noise"} <= set(constructor_hints(TD3BC))
+    assert check_hyperparams(TD3BC, {"alpha": "2.5", "policy_delay": 2.0}) == {"alpha": 2.5, "policy_delay": 2}
+    with pytest.raises(ValueError, match="did you mean 'bc_coef'"):
+        check_hyperparams(DrQfD, {"bc_coeff": 1.0})
+
+
+def test_unions_keep_exact_matches_first_and_none_where_allowed():
+    assert check_hyperparams(SymVDSAC, {"ent_coef": "auto_0.1", "target_reward": None, "seed": None}) == {
+        "ent_coef": "auto_0.1",
+        "target_reward": None,
+        "seed": None,
+    }
+    assert check_hyperparams(SymVDSAC, {"train_freq": [4, "episode"]}) == {"train_freq": (4, "episode")}
+    assert coerce("0.5", float | None, "x") == 0.5
+    with pytest.raises(ValueError, match="expected int"):
+        check_hyperparams(SymVDSAC, {"n_eval_episodes": None})
+
+
+def test_dataclass_presets_are_checked_too():
+    assert check_hyperparams(Preset, {"total_timesteps": 2000.0, "eval_freq": "500"}) == {
+        "total_timesteps": 2000,
+        "eval_freq": 500,
+    }
+    with pytest.raises(ValueError, match=r"total_timesteps='lots'"):
+        check_hyperparams(Preset, {"total_timesteps": "lots"})
