@@ -11,7 +11,10 @@ latency of a single-observation eval-mode ``predict``.
 ``equi-*`` and ``e2cnn-*`` variants run SB3's ``SAC.train``; ``symvdsac-*`` variants run ``SymVDSAC.train``
 (``distill="none"``), which freezes the critic for the actor loss, so the actor step skips the critic weight gradients
 and the backward pass through the critic encoder. e2cnn (``pip install -e .[bench]``) needs a bool instead of a uint8
-mask in ``basisexpansion_singleblock.py`` on recent torch; the patch is applied here at run time.
+mask in ``basisexpansion_singleblock.py`` on recent torch; the patch is applied here at run time. escnn (``escnn-*``,
+the maintained successor) needs ``lie_learn``, whose compiled module requires numpy < 2, and optionally ``py3nj``
+(a Fortran build): run those variants from a separate environment (``python -m venv --system-site-packages``, then
+``pip install "numpy<2" escnn``); where escnn does not import they are skipped with the reason.
 """
 
 from __future__ import annotations
@@ -90,6 +93,13 @@ def import_patched_e2cnn():
     return e2cnn
 
 
+def import_escnn():
+    """Import escnn (the maintained successor of e2cnn; needs numpy < 2 for its ``lie_learn`` dependency)."""
+    import escnn
+
+    return escnn
+
+
 class E2cnnExtractor(EquiCnnExtractor):
     """The same regular fields as :class:`EquiCnnExtractor`, built from e2cnn ``R2Conv`` / ``PointwiseMaxPool``."""
 
@@ -97,8 +107,8 @@ class E2cnnExtractor(EquiCnnExtractor):
         self, observation_space: spaces.Box, n_hidden: int = 64, encoder: str = "reference", channels_last: bool = False
     ):
         super().__init__(observation_space, n_hidden, encoder, channels_last)
-        e2cnn = import_patched_e2cnn()
-        enn, gspace = e2cnn.nn, e2cnn.gspaces.Rot2dOnR2(4)
+        self.library = self.import_library()
+        enn, gspace = self.library.nn, self.gspace()
         in_type = enn.FieldType(gspace, observation_space.shape[0] * [gspace.trivial_repr])
         self.in_type = in_type
         layers = []
@@ -106,16 +116,38 @@ class E2cnnExtractor(EquiCnnExtractor):
             out_type = enn.FieldType(gspace, fields * [gspace.regular_repr])
             layers += [enn.R2Conv(in_type, out_type, kernel, padding=padding, stride=stride), enn.ReLU(out_type, True)]
             if pool:
-                layers.append(enn.PointwiseMaxPool(out_type, 2))
+                layers.append(self.max_pool(out_type))
             in_type = out_type
         self.cnn = enn.SequentialModule(*layers)
 
-    def forward(self, observations: th.Tensor) -> th.Tensor:
-        from e2cnn.nn import GeometricTensor
+    @staticmethod
+    def import_library():
+        return import_patched_e2cnn()
 
+    def gspace(self):
+        return self.library.gspaces.Rot2dOnR2(4)
+
+    def max_pool(self, field_type):
+        return self.library.nn.PointwiseMaxPool(field_type, 2)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
         if self.channels_last:
             observations = observations.contiguous(memory_format=th.channels_last)
-        return self.cnn(GeometricTensor(observations, self.in_type)).tensor.flatten(1)
+        return self.cnn(self.library.nn.GeometricTensor(observations, self.in_type)).tensor.flatten(1)
+
+
+class EscnnExtractor(E2cnnExtractor):
+    """:class:`E2cnnExtractor` built from escnn (``rot2dOnR2``, ``PointwiseMaxPool2D``)."""
+
+    @staticmethod
+    def import_library():
+        return import_escnn()
+
+    def gspace(self):
+        return self.library.gspaces.rot2dOnR2(4)
+
+    def max_pool(self, field_type):
+        return self.library.nn.PointwiseMaxPool2D(field_type, 2)
 
 
 # -------------------------------------------------------------------------------------------------------- variants
@@ -135,6 +167,7 @@ def variant_factories() -> dict[str, Callable[[], SAC]]:
     paper = dict(n_hidden=64, encoder="reference")
     cpu, fast = CPU_PRESET_POLICY_KWARGS["cpu"], CPU_PRESET_POLICY_KWARGS["fast"]
     e2cnn = dict(paper, features_extractor_class=E2cnnExtractor, channels_last=False)
+    escnn = dict(paper, features_extractor_class=EscnnExtractor, channels_last=False)
 
     def equi(side: int, algo: type[SAC] = SAC, **policy_kwargs: Any) -> Callable[[], SAC]:
         extra = dict(distill="none") if algo is not SAC else {}
@@ -147,6 +180,8 @@ def variant_factories() -> dict[str, Callable[[], SAC]]:
         "equi-n64-128-shared": equi(128, **paper, share_features_extractor=True),
         "e2cnn-n64-128": equi(128, **e2cnn),
         "e2cnn-n64-128-cl": equi(128, **dict(e2cnn, channels_last=True)),
+        "escnn-n64-128": equi(128, **escnn),
+        "escnn-n64-128-cl": equi(128, **dict(escnn, channels_last=True)),
         "sb3-cnn-64": lambda: make_model(SAC, "CnnPolicy", 64, policy_kwargs=dict(normalize_images=False)),
         "equi-cpu-64": equi(64, **cpu),
         "equi-cpu-64-nocl": equi(64, **cpu, channels_last=False),
@@ -161,6 +196,8 @@ def variant_factories() -> dict[str, Callable[[], SAC]]:
         {
             "symvdsac-n64-128": equi(128, SymVDSAC, **paper),
             "symvdsac-e2cnn-n64-128": equi(128, SymVDSAC, **e2cnn),
+            "symvdsac-e2cnn-n64-128-cl": equi(128, SymVDSAC, **dict(e2cnn, channels_last=True)),
+            "symvdsac-escnn-n64-128": equi(128, SymVDSAC, **escnn),
             "symvdsac-cpu-64": equi(64, SymVDSAC, **cpu),
             "symvdsac-fast-64": equi(64, SymVDSAC, **fast),
         }
@@ -173,6 +210,10 @@ FLOP_TWINS = {
     "e2cnn-n64-128": "equi-n64-128",
     "e2cnn-n64-128-cl": "equi-n64-128",
     "symvdsac-e2cnn-n64-128": "symvdsac-n64-128",
+    "symvdsac-e2cnn-n64-128-cl": "symvdsac-n64-128",
+    "escnn-n64-128": "equi-n64-128",
+    "escnn-n64-128-cl": "equi-n64-128",
+    "symvdsac-escnn-n64-128": "symvdsac-n64-128",
 }
 
 
