@@ -257,3 +257,76 @@ def test_openvla_model_class_resolves_a_trust_remote_code_checkpoint(tmp_path):
     assert model_class.__name__ in ("TinyVLAForActionPrediction", "AutoModelForVision2Seq")
     if model_class.__name__ == "TinyVLAForActionPrediction":
         assert hasattr(model_class, "predict_action")
+
+
+# ------------------------------------------------------------------------------ the package's own `serve --policy`
+@pytest.fixture
+def served_policy(tmp_path):
+    """``python -m sb3_symvd.teachers serve --policy`` of a small saved SAC, in its own process: (url, model)."""
+    import subprocess
+    import sys
+
+    from stable_baselines3 import SAC
+
+    model = SAC("MlpPolicy", ToyReachGraspEnv(size=16), buffer_size=10_000, seed=0, policy_kwargs={"net_arch": [8]})
+    model.save(tmp_path / "policy.zip")
+    port = _free_port()
+    command = [sys.executable, "-m", "sb3_symvd.teachers", "serve", "--policy", str(tmp_path / "policy.zip")]
+    server = subprocess.Popen([*command, "--port", str(port)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert "serving policy" in server.stdout.readline()
+        yield f"http://127.0.0.1:{port}", model
+    finally:
+        server.terminate()
+        server.wait(10)
+
+
+def test_served_policy_rejects_requests_without_observation_with_400_and_no_retry(served_policy):
+    url, model = served_policy
+    vec_env = make_seeded_vec_env(front_view_env, n_envs=1, seed=3, env_kwargs={"size": 16})
+    obs = vec_env.reset()
+    start = time.perf_counter()
+    with pytest.raises(VLARequestRejected, match=r"HTTP 400.*send 'observation'.*send_observation"):
+        VLATeacher(VLAClient(url, retries=2, backoff=2.0)).act(vec_env, obs)
+    assert time.perf_counter() - start < 1.5, "a 4xx answer was retried"
+
+    import requests
+
+    bad_shape = json_numpy.dumps({"image": IMAGE, "instruction": "grasp", "observation": np.zeros(3)})
+    answer = requests.post(url + "/act", data=bad_shape, timeout=5)
+    assert answer.status_code == 400 and "shape (2, 16, 16)" in answer.json()["error"]
+    not_numeric = json.dumps({"image": IMAGE.tolist(), "instruction": "grasp", "observation": "pixels"})
+    answer = requests.post(url + "/act", data=not_numeric, timeout=5)
+    assert answer.status_code == 400 and "numeric array" in answer.json()["error"]
+
+    teacher = VLATeacher(VLAClient(url), send_observation=True)
+    expected, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(teacher.act(vec_env, obs), expected, atol=1e-5)
+
+
+def test_policy_teachers_load_without_a_replay_buffer(tmp_path):
+    from stable_baselines3 import SAC
+
+    from sb3_symvd.teachers import PolicyTeacher
+
+    SAC("MlpPolicy", ToyReachGraspEnv(size=16), buffer_size=50_000, policy_kwargs={"net_arch": [8]}).save(
+        tmp_path / "policy.zip"
+    )
+    model = PolicyTeacher(tmp_path / "policy.zip").model
+    assert model.replay_buffer.buffer_size == 1 and model.buffer_size == 1
+
+
+def test_readme_spec_table_lists_every_key_of_every_teacher_kind():
+    import inspect
+    import re
+    from pathlib import Path
+
+    from sb3_symvd.teachers.registry import TEACHER_KINDS
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    rows = {m.group(1): m.group(0) for m in re.finditer(r'^\| `\{"kind": "(\w+)"[^`]*\}`', readme, re.MULTILINE)}
+    assert sorted(rows) == sorted(k for k in TEACHER_KINDS if k != "planner")
+    for kind, row in rows.items():
+        listed = set(re.findall(r'"(\w+)":', row)) - {"kind"}
+        parameters = set(inspect.signature(TEACHER_KINDS[kind]).parameters) - {"base"}  # base: Python objects only
+        assert listed == parameters, f"README row {kind!r}: missing {parameters - listed}, extra {listed - parameters}"
