@@ -120,7 +120,7 @@ class TeachingMixin:
                 f"({', '.join(t.id for t in TASK_TABLE.values())}): training without a teacher, as plain "
                 f"{_sb3_base_name(self)} (no demonstrations, no distillation, train/lambda = 0). "
                 "Pass teacher=... (a sb3_symvd Teacher or a spec such as 'planner') to distill.",
-                stacklevel=4,
+                stacklevel=6,  # the user's line that built the model (SymVDSAC, DrQfD)
             )
             return
         self.teacher_spec, self.teacher_source = task.default_teacher, "task"
