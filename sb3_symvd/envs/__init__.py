@@ -70,6 +70,12 @@ UNCALIBRATED_TEACHER: dict[str, Any] = {
     "bias_scale": 1.0,
 }
 
+
+def _biased_planner(bias_scale: float) -> dict[str, Any]:
+    """:data:`UNCALIBRATED_TEACHER` with a calibrated ``bias_scale``."""
+    return {**UNCALIBRATED_TEACHER, "bias_scale": bias_scale}
+
+
 #: Every task: paper teacher rewards from the paper's Appendix table. Calibrated teachers: ``ImperfectTeacher`` with
 #: an orientation bias, ``bias_scale`` found by ``sb3_symvd.teachers.calibrate`` for ~0.4 with 50-step episodes
 #: (measured with ``sb3_symvd.teachers.evaluate_teacher`` over 50 seeded episodes, see the README). Calibrate the
@@ -77,20 +83,10 @@ UNCALIBRATED_TEACHER: dict[str, Any] = {
 TASK_TABLE: dict[str, Task] = {
     task.name: task
     for task in (
-        Task(
-            "BlockPulling",
-            "sb3_symvd.envs.block_pulling:BlockPullingEnv",
-            0.287,
-            {"kind": "imperfect_planner", "bias": [0.0, 1.0], "bias_mode": "orientation", "bias_scale": 0.7},
-        ),
+        Task("BlockPulling", "sb3_symvd.envs.block_pulling:BlockPullingEnv", 0.287, _biased_planner(0.7)),
         Task("DrawerOpening", "sb3_symvd.envs.drawer_opening:DrawerOpeningEnv", 0.441),
         Task("BlockStacking", "sb3_symvd.envs.block_stacking:BlockStackingEnv", 0.660),
-        Task(
-            "BlockReaching",
-            "sb3_symvd.envs.block_reaching:BlockReachingEnv",
-            0.460,
-            {"kind": "imperfect_planner", "bias": [0.0, 1.0], "bias_mode": "orientation", "bias_scale": 2.55},
-        ),
+        Task("BlockReaching", "sb3_symvd.envs.block_reaching:BlockReachingEnv", 0.460, _biased_planner(2.55)),
         Task("BlockPushing", "sb3_symvd.envs.block_pushing:BlockPushingEnv", 0.475),
         Task("BlockInBowl", "sb3_symvd.envs.block_in_bowl:BlockInBowlEnv", 0.514),
         Task("ObjectPicking", "sb3_symvd.envs.object_picking:ObjectPickingEnv", 0.493),
