@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -26,8 +26,6 @@ from sb3_symvd.symvd_sac.lambda_controller import (
     PDLambdaController,
 )
 from sb3_symvd.symvd_sac.policies import POLICY_ALIASES
-
-SelfSymVDSAC = TypeVar("SelfSymVDSAC", bound="SymVDSAC")
 
 DISTILL_MODES = ("symmetric", "naive", "none")
 
