@@ -100,7 +100,7 @@ class TeachingMixin:
         """``teacher`` from ``teacher_spec`` or, with neither given, the default teacher of the env's task."""
         if self.teacher is not None and not isinstance(self.teacher, Teacher):  # a spec passed to load(teacher=...)
             self.teacher_spec, self.teacher, self.teacher_source = self.teacher, None, "argument"
-        if self.teacher is None and self.teacher_source is None:
+        if self.teacher is None and self.teacher_spec is None and self.teacher_source is None:
             self._use_task_teacher()
         if self.teacher is None and self.teacher_spec is not None:
             from sb3_symvd.teachers.registry import make_teacher  # noqa: PLC0415 (teachers import the algorithms)
