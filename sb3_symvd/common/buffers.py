@@ -6,25 +6,22 @@ transition was acted by the teacher during the demonstration prefill). Rows with
 
 One buffer per SB3 buffer, each a drop-in for it (same constructor arguments, same sampled fields first):
 
-==============================  ============================  =========================================
-teacher-labelled                SB3 base                      for
-==============================  ============================  =========================================
-:class:`TeacherReplayBuffer`    ``ReplayBuffer``              Box / Discrete / MultiDiscrete / MultiBinary
-:class:`TeacherNStepReplayBuffer` ``NStepReplayBuffer``       the same, with n-step returns
-:class:`TeacherDictReplayBuffer`  ``DictReplayBuffer``        Dict observations (``MultiInputPolicy``)
-:class:`TeacherHerReplayBuffer`   ``HerReplayBuffer``         goal-conditioned Dict observations
-==============================  ============================  =========================================
+* :class:`TeacherReplayBuffer` (SB3's ``ReplayBuffer``): Box, Discrete, MultiDiscrete, MultiBinary observations;
+* :class:`TeacherNStepReplayBuffer` (``NStepReplayBuffer``): the same, with n-step returns;
+* :class:`TeacherDictReplayBuffer` (``DictReplayBuffer``): Dict observations (``MultiInputPolicy``);
+* :class:`TeacherHerReplayBuffer` (``HerReplayBuffer``): goal-conditioned Dict observations.
 
 :func:`teacher_buffer_class` picks one. Writing: the algorithm calls ``stage_labels`` before SB3's
 ``_store_transition`` adds the row, and ``end_segments`` before it resets the env mid-episode (the cut row then
 counts as a time-limit truncation: it bootstraps and ends n-step windows and HER episodes).
 
-Storage: images (3-d Box observations, or those keys of a Dict) can be stored as ``uint8`` (linear quantisation of
-``[low, high]`` to 0..255, so the error is at most half a step, ``(high - low) / 510``) or ``float16``; vector keys
-keep their dtype. ``optimize_memory_usage=True`` (Box only) keeps one copy of each observation (the next
-observation of row ``t`` is the observation of row ``t + 1``); unlike SB3's variant it keeps the true last
-observation of every episode aside, so it also works with ``handle_timeout_termination=True``. Pickling
-(``save_replay_buffer``) writes only the filled rows; :meth:`TeacherLabelled.right_size` fits the capacity to a run.
+Storage (``obs_storage``): Box observations can be stored as ``uint8`` (linear quantisation of ``[low, high]`` to
+0..255, so the error is at most half a step, ``(high - low) / 510``) or ``float16``; in a Dict, one storage applies
+to the image keys (3-d Box) and vector keys keep their dtype, unless given per key. ``optimize_memory_usage=True``
+(Box only) keeps one copy of each observation (the next observation of row ``t`` is the observation of row
+``t + 1``); unlike SB3's variant it keeps the true last observation of every episode aside, so it also works with
+``handle_timeout_termination=True``. Pickling (``save_replay_buffer``) writes only the filled rows;
+:meth:`TeacherLabelled.right_size` fits the capacity to a run.
 """
 
 from __future__ import annotations
