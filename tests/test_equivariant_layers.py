@@ -168,3 +168,31 @@ def test_eval_mode_keeps_gradients_when_asked():
     conv = GroupConv(1, 1, 3, 1, 1).eval()
     conv(th.randn(1, 4, 5, 5)).sum().backward()
     assert conv.weight.grad is not None and conv.weight.grad.abs().sum() > 0
+
+
+def test_a_shared_encoder_runs_once_for_the_actor_and_the_critic_and_stays_exact():
+    """``share_features_extractor=True``: the critic reuses the actor's features of the same batch (bit-identical) and
+    recomputes them after a parameter write through ``.data`` or an in-place change of the observations."""
+    from gymnasium import spaces
+
+    from sb3_symvd.symvd_sac.policies import EquiCnnPolicy
+
+    obs_space, act_space = spaces.Box(0.0, 1.0, (2, 16, 16)), spaces.Box(-1.0, 1.0, (5,))
+    policy = EquiCnnPolicy(obs_space, act_space, lambda _: 1e-3, n_hidden=4, share_features_extractor=True)
+    encoder = policy.actor.features_extractor
+    calls = []
+    encoder.register_forward_hook(lambda *_: calls.append(1))
+    obs, actions = th.rand(3, 2, 16, 16), th.rand(3, 5) * 2 - 1
+    policy.actor.get_action_dist_params(obs)  # with gradient, as in the SAC update
+    reused = policy.critic(obs, actions)
+    assert len(calls) == 1
+    encoder.__dict__.pop("_last_features")
+    for a, b in zip(reused, policy.critic(obs, actions)):
+        assert th.equal(a, b)
+    assert len(calls) == 2
+    next(encoder.parameters()).data.mul_(0.5)
+    policy.critic(obs, actions)
+    assert len(calls) == 3
+    obs.mul_(0.5)
+    policy.critic(obs, actions)
+    assert len(calls) == 4

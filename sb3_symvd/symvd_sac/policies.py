@@ -21,7 +21,7 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import ContinuousCritic
+from stable_baselines3.common.policies import BaseModel, ContinuousCritic
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
@@ -164,6 +164,28 @@ class SwappingLogStd(nn.Module):
         return 0.5 * th.stack([psi[:, 0] + psi[:, 2], psi[:, 1] + psi[:, 3]], dim=1)
 
 
+def extract_features_reusing_last(
+    model: BaseModel, obs: th.Tensor | dict[str, th.Tensor], features_extractor: BaseFeaturesExtractor
+) -> th.Tensor:
+    """SB3's ``extract_features``, reusing the extractor's last output when it is asked again, without gradient, for
+    the same observation tensor (unchanged since) and no parameter of the extractor changed value.
+
+    With ``share_features_extractor=True`` this is SAC's critic passes on the actor's features of the same batch:
+    one encoder pass instead of three, bit-identical (the same function of the same values).
+    """
+    params = list(features_extractor.parameters())
+    memo = features_extractor.__dict__.get("_last_features")
+    if memo is not None and not th.is_grad_enabled():
+        last_obs, version, snapshot, features = memo
+        if last_obs is obs and obs._version == version and all(th.equal(s, p) for s, p in zip(snapshot, params)):
+            return features
+    features = BaseModel.extract_features(model, obs, features_extractor)
+    if isinstance(obs, th.Tensor):
+        memo = (obs, obs._version, [p.detach().clone() for p in params], features.detach())
+        features_extractor.__dict__["_last_features"] = memo
+    return features
+
+
 class EquiActor(Actor):
     """SAC actor whose squashed Gaussian is exactly C4-equivariant (see the module docstring).
 
@@ -193,6 +215,9 @@ class EquiActor(Actor):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "layout": self.layout}
+
+    def extract_features(self, obs: th.Tensor, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
+        return extract_features_reusing_last(self, obs, features_extractor)
 
 
 class InvariantQHead(nn.Module):
@@ -251,6 +276,9 @@ class EquiCritic(ContinuousCritic):
             q_net = InvariantQHead(features_dim // N_ROT, layout, net_arch, activation_fn)
             self.add_module(f"qf{idx}", q_net)
             self.q_networks.append(q_net)
+
+    def extract_features(self, obs: th.Tensor, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
+        return extract_features_reusing_last(self, obs, features_extractor)
 
 
 class EquiCnnPolicy(SACPolicy):
