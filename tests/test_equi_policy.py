@@ -19,7 +19,7 @@ from sb3_symvd.symmetry import DX, DY, ActionLayout, GroupElement, SymmetryGroup
 from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, CnnPolicy, EquiCnnPolicy
 
 TOL = dict(atol=1e-5, rtol=1e-5)
-TINY = dict(n_hidden=8, encoder="strided")  # 32x32 -> 7 -> 3 -> 1
+TINY = dict(n_hidden=8, encoder="strided")  # 32x32 -> 7 -> 3 -> 1; pass copies (SB3 writes into policy_kwargs)
 SIDE = 32
 
 
@@ -77,10 +77,11 @@ def random_dict_obs(batch: int = 4) -> dict[str, th.Tensor]:
     return dict(image=th.rand(batch, 2, SIDE, SIDE), gripper=th.rand(batch, 2), phase=th.randint(0, 3, (batch,)))
 
 
-def make_model(**policy_kwargs) -> SAC:
+def make_model(use_sde: bool = False, **policy_kwargs) -> SAC:
     return SAC(
         EquiCnnPolicy,
         DotImageEnv(),
+        use_sde=use_sde,
         learning_starts=16,
         batch_size=8,
         buffer_size=500,
@@ -101,24 +102,29 @@ def transform_obs(group: SymmetryGroup, obs: Observation, g: GroupElement) -> Ob
 
 
 def assert_equivariant(policy: EquiCnnPolicy, obs: Observation) -> None:
-    """Actor mean, log-std and log-likelihood equivariant; every critic head invariant, for every g in C4."""
+    """The actor's pre-squash Gaussian (mean, std) equivariant and its log-likelihood invariant (with gSDE: the
+    distribution of the state-dependent noise); every critic head invariant; for every g in C4."""
     group = policy.symmetry_group
     actor, critic = policy.actor, policy.critic
     batch = obs["image"].shape[0] if isinstance(obs, dict) else obs.shape[0]
+    actions = th.rand(batch, 5) * 1.8 - 0.9
+
+    def gaussian(o: Observation, a: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        mean, log_std, kwargs = actor.get_action_dist_params(o)
+        dist = actor.action_dist.proba_distribution(mean, log_std, **kwargs)
+        return dist.distribution.mean, dist.distribution.stddev, dist.log_prob(a)
+
     with th.no_grad():
-        mean, log_std, _ = actor.get_action_dist_params(obs)
-        actions = th.rand(batch, 5) * 1.8 - 0.9
-        log_prob = actor.action_dist.proba_distribution(mean, log_std).log_prob(actions)
+        mean, std, log_prob = gaussian(obs, actions)
         q_values = critic(obs, actions)
         for g in group.elements:
             obs_g, actions_g = transform_obs(group, obs, g), group.transform_action(actions, g)
-            mean_g, log_std_g, _ = actor.get_action_dist_params(obs_g)
+            mean_g, std_g, log_prob_g = gaussian(obs_g, actions_g)
             assert th.allclose(mean_g, group.transform_action(mean, g), **TOL), g
-            swapped = log_std.clone()
+            swapped = std.clone()
             if g.rotation % 2:
-                swapped[:, [DX, DY]] = log_std[:, [DY, DX]]
-            assert th.allclose(log_std_g, swapped, **TOL), g
-            log_prob_g = actor.action_dist.proba_distribution(mean_g, log_std_g).log_prob(actions_g)
+                swapped[:, [DX, DY]] = std[:, [DY, DX]]
+            assert th.allclose(std_g, swapped, **TOL), g
             assert th.allclose(log_prob_g, log_prob, **TOL), g
             for q, q_g in zip(q_values, critic(obs_g, actions_g)):
                 assert th.allclose(q_g, q, **TOL), g
@@ -209,11 +215,34 @@ def test_symvdsac_alias_learns():
     env = DotImageEnv()
     check_env(env)
     model = SymVDSAC(
-        "EquiCnnPolicy", env, distill="none", learning_starts=16, batch_size=8, buffer_size=200, policy_kwargs=TINY
+        "EquiCnnPolicy",
+        env,
+        distill="none",
+        learning_starts=16,
+        batch_size=8,
+        buffer_size=200,
+        policy_kwargs=dict(TINY),
     )
     model.learn(32)
     assert isinstance(model.policy, EquiCnnPolicy)
     assert model.policy.symmetry_group.invariant_mask().tolist() == [1.0, 0.0, 0.0, 1.0, 1.0]
+
+
+@pytest.mark.parametrize("use_expln", [False, True])
+def test_gsde_is_equivariant_in_distribution(use_expln):
+    """gSDE (``use_sde=True``): the tied log-std makes the noise distribution exactly equivariant, also for random
+    per-field values; SAC learns with it and stays equivariant."""
+    env = DotImageEnv()
+    policy = EquiCnnPolicy(
+        env.observation_space, env.action_space, lambda _: 1e-3, use_sde=True, use_expln=use_expln, **TINY
+    )
+    with th.no_grad():
+        policy.actor.sde_log_std.free.normal_()
+    assert policy.actor.log_std.shape == (4 * TINY["n_hidden"], 5)
+    assert_equivariant(policy, random_obs())
+    model = make_model(use_sde=True, use_expln=use_expln)
+    model.learn(40)
+    assert_equivariant(model.policy, random_obs())
 
 
 def test_dict_observations_are_equivariant_and_use_the_invariant_keys():
@@ -237,7 +266,7 @@ def test_dict_observations_are_equivariant_and_use_the_invariant_keys():
 def test_symvdsac_learns_on_dict_observations_and_reloads(tmp_path, policy):
     env = DotDictEnv()
     check_env(env)
-    model = SymVDSAC(policy, env, learning_starts=16, batch_size=8, buffer_size=200, policy_kwargs=TINY, seed=0)
+    model = SymVDSAC(policy, env, learning_starts=16, batch_size=8, buffer_size=200, policy_kwargs=dict(TINY), seed=0)
     model.learn(32)
     assert isinstance(model.policy, EquiCnnPolicy)
     obs = random_dict_obs()
@@ -290,7 +319,7 @@ def test_cnn_policy_takes_float_heightmaps():
 
 @pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
 def test_cuda():
-    model = SAC(EquiCnnPolicy, DotImageEnv(), learning_starts=16, batch_size=8, policy_kwargs=TINY, device="cuda")
+    model = SAC(EquiCnnPolicy, DotImageEnv(), learning_starts=16, batch_size=8, policy_kwargs=dict(TINY), device="cuda")
     model.learn(32)
     assert_equivariant(model.policy, random_obs().cuda())
 
@@ -318,7 +347,6 @@ def test_declared_action_layout():
         ((2, 32, 32), spaces.Box(-1, 1, (5,)), dict(TINY, image_size=64), "image_size=64"),
         ((2, 32, 32), spaces.Box(-1, 1, (5,)), dict(TINY, encoder="resnet"), "unknown encoder"),
         ((2, 32, 32), spaces.Box(-1, 1, (5,)), dict(TINY, features_extractor_class=NatureCNN), "equivariant"),
-        ((2, 32, 32), spaces.Box(-1, 1, (5,)), dict(TINY, use_sde=True), "gSDE"),
     ],
 )
 def test_bad_inputs_raise_clear_errors(obs_shape, action_space, kwargs, message):

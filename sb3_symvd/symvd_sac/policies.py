@@ -21,6 +21,7 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.distributions import StateDependentNoiseDistribution
 from stable_baselines3.common.policies import BaseModel, ContinuousCritic
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
@@ -186,10 +187,32 @@ def extract_features_reusing_last(
     return features
 
 
+class TiedSdeLogStd(nn.Module):
+    """The gSDE log-std matrix ``(4 F, d)`` (``(4 F, 1)`` without ``full_std``), tied so that gSDE is exactly
+    equivariant: one value per regular field (shared by its 4 rotations), and one column shared by ``(dx, dy)``.
+
+    gSDE draws ``noise = z(s) @ W`` with ``W_ij ~ N(0, std_ij^2)``, so ``Var(noise_j) = sum_i z_i(s)^2 std_ij^2``. A
+    turn permutes the rotations of each field of ``z``, which leaves these variances unchanged, and the planar pair
+    has equal variances: an isotropic planar Gaussian around an equivariant mean is equivariant. (One drawn ``W``
+    is not; the distribution is.)
+    """
+
+    def __init__(self, fields: int, layout: ActionLayout, full_std: bool, log_std_init: float):
+        super().__init__()
+        others = [i for i in range(layout.dim) if i not in layout.planar]
+        columns = [0 if i in layout.planar else 1 + others.index(i) for i in range(layout.dim)] if full_std else [0]
+        self.register_buffer("columns", th.tensor(columns), persistent=False)
+        self.free = nn.Parameter(th.full((fields, len(others) + 1 if full_std else 1), float(log_std_init)))
+
+    def forward(self) -> th.Tensor:
+        return self.free.repeat_interleave(N_ROT, dim=0).index_select(1, self.columns)
+
+
 class EquiActor(Actor):
     """SAC actor whose squashed Gaussian is exactly C4-equivariant (see the module docstring).
 
-    ``net_arch`` lists the widths (regular fields) of hidden 1x1 layers between the encoder and the heads.
+    ``net_arch`` lists the widths (regular fields) of hidden 1x1 layers between the encoder and the heads. With
+    ``use_sde=True`` the exploration is gSDE on the regular features with a :class:`TiedSdeLogStd`.
     """
 
     def __init__(
@@ -204,14 +227,29 @@ class EquiActor(Actor):
         layout: ActionLayout = BULLETARM_LAYOUT,
         **kwargs: Any,
     ):
-        if use_sde:
-            raise ValueError("EquiCnnPolicy does not support gSDE (use_sde=True): its noise is not equivariant")
+        # SB3 builds its unstructured heads (use_sde=False); they are replaced by the equivariant ones below.
         super().__init__(observation_space, action_space, [], features_extractor, features_dim, activation_fn, **kwargs)
-        self.net_arch = net_arch
-        self.layout = layout
+        self.net_arch, self.layout, self.use_sde = net_arch, layout, use_sde
         self.latent_pi, fields = _regular_mlp(features_dim // N_ROT, net_arch, activation_fn)
         self.mu = _LayoutHead(fields, layout, RegularToStandard(fields, 1))
-        self.log_std = _LayoutHead(fields, layout, SwappingLogStd(fields))
+        if not use_sde:
+            self.log_std = _LayoutHead(fields, layout, SwappingLogStd(fields))
+            return
+        del self.log_std
+        self.action_dist = StateDependentNoiseDistribution(
+            layout.dim, full_std=self.full_std, use_expln=self.use_expln, learn_features=True, squash_output=True
+        )
+        self.action_dist.latent_sde_dim = N_ROT * fields
+        self.sde_log_std = TiedSdeLogStd(fields, layout, self.full_std, self.log_std_init)
+        if self.clip_mean > 0.0:  # SB3's clipping; elementwise and symmetric, so it commutes with R_g
+            self.mu = nn.Sequential(self.mu, nn.Hardtanh(min_val=-self.clip_mean, max_val=self.clip_mean))
+        self.reset_noise()
+
+    @property
+    def log_std(self) -> th.Tensor | nn.Module:  # type: ignore[override]
+        """The log-std head, or with gSDE the tied ``(4 F, d)`` matrix: what SB3's ``Actor`` methods read as
+        ``self.log_std``. (``nn.Module`` assignments and ``del`` go to ``_modules`` without this property.)"""
+        return self.sde_log_std() if self.use_sde else self._modules["log_std"]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "layout": self.layout}
