@@ -174,16 +174,16 @@ def extract_features_reusing_last(
     With ``share_features_extractor=True`` this is SAC's critic passes on the actor's features of the same batch:
     one encoder pass instead of three, bit-identical (the same function of the same values).
     """
-    params = list(features_extractor.parameters())
     memo = features_extractor.__dict__.get("_last_features")
-    if memo is not None and not th.is_grad_enabled():
-        last_obs, version, snapshot, features = memo
-        if last_obs is obs and obs._version == version and all(th.equal(s, p) for s, p in zip(snapshot, params)):
-            return features
+    if not th.is_grad_enabled():
+        if memo is not None and memo[0] is obs and memo[1] == obs._version:
+            if all(th.equal(s, p) for s, p in zip(memo[2], features_extractor.parameters())):
+                return memo[3]
+        return BaseModel.extract_features(model, obs, features_extractor)
     features = BaseModel.extract_features(model, obs, features_extractor)
-    if isinstance(obs, th.Tensor):
-        memo = (obs, obs._version, [p.detach().clone() for p in params], features.detach())
-        features_extractor.__dict__["_last_features"] = memo
+    if isinstance(obs, th.Tensor):  # remembered from passes with gradient only (not predict, not target passes)
+        snapshot = [p.detach().clone() for p in features_extractor.parameters()]
+        features_extractor.__dict__["_last_features"] = (obs, obs._version, snapshot, features.detach())
     return features
 
 
