@@ -270,4 +270,4 @@ def test_failed_jobs_exit_non_zero_and_bad_input_exits_2(tmp_path):
         timeout=240,
     )
     assert unreachable.returncode == 1, unreachable.stdout + unreachable.stderr
-    assert "not within 0.001 of the target 0.99" in unreachable.stderr
+    assert "not within 0.001 of the target 0.99" in unreachable.stderr.splitlines()[-1]

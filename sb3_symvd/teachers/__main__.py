@@ -270,9 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if getattr(args, "teacher", None) is not None:
             parse_teacher_spec(args.teacher)  # fail on a bad spec before any work
-        return args.func(args)
-    except (ValueError, FileNotFoundError) as error:
+    except ValueError as error:
         parser.exit(2, f"{parser.prog} {args.command}: error: {error}\n")
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as error:  # found by the job itself: it failed
+        parser.exit(1, f"{parser.prog} {args.command}: failed: {error}\n")
 
 
 if __name__ == "__main__":
