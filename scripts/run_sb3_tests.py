@@ -18,9 +18,8 @@ times, with this file as a plugin (``-p run_sb3_tests``):
   :class:`~sb3_symvd.EquiCnnPolicy` and SB3's ``FakeImageEnv`` made square with its side rounded down to a power of
   two (EquiCnnPolicy is exact on sides ``8 * 2**L``; 36 and 40 become 32).
 
-A *twin failure* is a case that passes with SAC and does not pass with SymVDSAC. The exit status is 1 when the
-``symvd`` run has any; ``equi`` differences are reported next to their cause (the equivariant policy cannot take
-some of SB3's options, e.g. gSDE).
+A *twin failure* is a case that passes with SAC and does not pass with SymVDSAC (exit status 1 when there is any).
+An EquiCnnPolicy case in :data:`KNOWN_DIFFERENCES` is reported apart, with its reason.
 """
 
 from __future__ import annotations
@@ -61,6 +60,16 @@ SAC_TEST_FILES = (
 )
 #: The files whose ``CnnPolicy`` cases are repeated with EquiCnnPolicy.
 CNN_TEST_FILES = ("test_cnn.py", "test_save_load.py")
+#: EquiCnnPolicy cases that cannot match SAC's by design, with the reason; reported apart from the twin failures.
+KNOWN_DIFFERENCES: dict[str, dict[str, str]] = {
+    "equi": {
+        "tests/test_cnn.py::test_image_like_input[True-SAC]": (
+            "expects the AssertionError of SB3's NatureCNN for normalize_images=True on float images; EquiCnnPolicy "
+            "has no such check (SB3 divides only uint8 images by 255), and adding one would refuse every saved "
+            "EquiCnnPolicy model of float heightmaps (they store SB3's default normalize_images=True)"
+        ),
+    },
+}
 DEFAULT_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "sb3-symvd" / "sb3-peer"
 PASSED = "passed"
 
@@ -278,18 +287,23 @@ def sac_results(files: list[str], sb3_root: Path, cache: Path, timeout: int, fre
     return merged
 
 
-def compare(sac: dict[str, dict], student: dict[str, dict]) -> tuple[list[str], list[str]]:
-    """``(twin_failures, both_fail)`` node ids: the student does not pass where SAC passes / neither passes."""
-    twin, both = [], []
+def compare(sac: dict[str, dict], student: dict[str, dict], known: dict[str, str]) -> dict[str, list[str]]:
+    """Node ids of the student's cases that do not pass: ``twin`` where SAC passes (unless ``known``), ``known``
+    (a documented difference), ``both`` where SAC does not pass either."""
+    found: dict[str, list[str]] = {"twin": [], "known": [], "both": []}
     for nodeid, result in sorted(student.items()):
         if result["outcome"] == PASSED:
             continue
         reference = sac.get(nodeid, {"outcome": "missing"})["outcome"]
         if reference == PASSED:
-            twin.append(nodeid)
+            found["known" if nodeid in known else "twin"].append(nodeid)
         elif not (result["outcome"] == reference == "skipped"):
-            both.append(nodeid)
-    return twin, both
+            found["both"].append(nodeid)
+    return found
+
+
+def _message_of(results: dict[str, dict], nodeid: str) -> str:
+    return results[nodeid]["message"] if nodeid in results else "no such case"
 
 
 def report(sac: dict[str, dict], runs: list[Run]) -> tuple[str, dict[str, Any]]:
@@ -305,18 +319,21 @@ def report(sac: dict[str, dict], runs: list[Run]) -> tuple[str, dict[str, Any]]:
         lines.append(row)
     summary: dict[str, Any] = {}
     for run in runs:
-        twin, both = compare(sac, run.results)
+        known = KNOWN_DIFFERENCES.get(run.mode, {})
+        found = compare(sac, run.results, known)
         outcomes = [r["outcome"] for r in run.results.values()]
         counts = {o: outcomes.count(o) for o in sorted(set(outcomes))}
         summary[run.mode] = dict(
             cases=len(outcomes),
             counts=counts,
-            twin_failures={n: run.results[n]["message"] for n in twin},
-            both_fail={n: f"SAC: {sac.get(n, {}).get('message', '')} | {run.results[n]['message']}" for n in both},
+            twin_failures={n: run.results[n]["message"] for n in found["twin"]},
+            known_differences={n: known[n] for n in found["known"]},
+            both_fail={n: f"SAC: {_message_of(sac, n)} | {run.results[n]['message']}" for n in found["both"]},
         )
-        lines += ["", f"{labels[run.mode]}: {len(outcomes)} cases {counts}; twin failures: {len(twin)}"]
-        lines += [f"  TWIN FAIL {n}: {run.results[n]['message']}" for n in twin]
-        lines += [f"  both fail {n}: {summary[run.mode]['both_fail'][n]}" for n in both]
+        lines += ["", f"{labels[run.mode]}: {len(outcomes)} cases {counts}; twin failures: {len(found['twin'])}"]
+        lines += [f"  TWIN FAIL {n}: {run.results[n]['message']}" for n in found["twin"]]
+        lines += [f"  known difference {n}: {known[n]}" for n in found["known"]]
+        lines += [f"  both fail {n}: {summary[run.mode]['both_fail'][n]}" for n in found["both"]]
     return "\n".join(lines), summary
 
 
@@ -351,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
         args.failures_file.write_text(text + "\n")
     if args.json:
         args.json.write_text(json.dumps(dict(version=version, command=command, **summary), indent=1))
-    return int(bool(summary.get("symvd", {}).get("twin_failures")))
+    return int(any(run["twin_failures"] for run in summary.values()))
 
 
 if __name__ == "__main__":

@@ -117,6 +117,16 @@ def resolve_fields(n_hidden: int | None = None, features_dim: int | None = None)
     return fields
 
 
+def _checked_spec(
+    observation_space: spaces.Space, encoder: str, n_hidden: int | None, features_dim: int | None
+) -> tuple[int, list[LayerSpec]]:
+    """``(channels, layer list)`` of an exact encoder for this image space."""
+    channels, side = check_image_space(observation_space)
+    spec = encoder_spec(encoder, side, resolve_fields(n_hidden, features_dim))
+    _check_exact(spec, side)
+    return channels, spec
+
+
 class EquiCnnExtractor(BaseFeaturesExtractor):
     """C4-equivariant image encoder: ``(B, C, S, S)`` -> ``(B, 4 * n_hidden)`` regular features (field-major).
 
@@ -136,9 +146,7 @@ class EquiCnnExtractor(BaseFeaturesExtractor):
         channels_last: bool = True,
         features_dim: int | None = None,
     ):
-        channels, side = check_image_space(observation_space)
-        spec = encoder_spec(encoder, side, resolve_fields(n_hidden, features_dim))
-        _check_exact(spec, side)
+        channels, spec = _checked_spec(observation_space, encoder, n_hidden, features_dim)
         super().__init__(observation_space, features_dim=N_ROT * spec[-1][0])
         self.n_fields = spec[-1][0]
         self.channels_last = channels_last
@@ -181,9 +189,7 @@ class PlainCnnExtractor(BaseFeaturesExtractor):
         encoder: str = "reference",
         features_dim: int | None = None,
     ):
-        channels, side = check_image_space(observation_space)
-        spec = encoder_spec(encoder, side, resolve_fields(n_hidden, features_dim))
-        _check_exact(spec, side)
+        channels, spec = _checked_spec(observation_space, encoder, n_hidden, features_dim)
         super().__init__(observation_space, features_dim=N_ROT * spec[-1][0])
         layers: list[nn.Module] = []
         in_channels = channels
