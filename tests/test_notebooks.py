@@ -40,6 +40,17 @@ def test_quickstart_trains_a_symvd_student(monkeypatch):
     }
     text = outputs(execute("quickstart.ipynb", tiny, monkeypatch))
     assert "teacher reward (measured on its 2 demonstration episodes)" in text and "final lambda" in text
+    assert "R_avg" in text and ("lambda moved" in text or "flat" in text)  # the lambda panel is explained
+
+
+def test_quickstart_describes_the_teacher_it_uses():
+    import json
+
+    from sb3_symvd.experiments import get_preset
+
+    intro = "".join(json.loads((NOTEBOOKS / "quickstart.ipynb").read_text())["cells"][0]["source"])
+    bias_mode = get_preset("cpu").teacher_for("block_reaching").get("bias_mode")
+    assert f"{bias_mode}* bias" in intro or f"{bias_mode} bias" in intro
 
 
 def test_results_notebook_draws_the_figures(tmp_path, monkeypatch):
