@@ -32,7 +32,7 @@ from sb3_symvd.zoo.cli import main
 from sb3_symvd.zoo.errors import ZooRunError
 from sb3_symvd.zoo.make_configs import main as make_configs_main
 from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS
-from sb3_symvd.zoo.report import open_storage
+from sb3_symvd.zoo.report import ERROR_ATTR, open_storage, write_study_report
 from sb3_symvd.zoo.sampler import FloatRange, convert_pd_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -261,3 +261,42 @@ def test_two_worker_processes_share_one_study(tmp_path, storage_kind):
     assert study.trials[0].params != study.trials[1].params
     best = study.best_params
     assert any(f"kd={best['kd']:.4g}" in out for out in outputs), "the best K_P/K_D is not reported"
+
+
+# ------------------------------------------------------------------------------------------------- study report
+def _study(values: list[float | str]) -> optuna.Study:
+    """An in-memory study of K_P/K_D trials with these values; ``"error"``: a trial whose objective raised (as the
+    zoo records it), ``"stale"``: one failed without an error (its worker died)."""
+    study = optuna.create_study(direction="maximize")
+    for i, value in enumerate(values):
+        trial = study.ask()
+        trial.suggest_float("kd", 1e-6, 1e-2, log=True)
+        trial.suggest_float("lambda_max", 1.0, 10.0)
+        if value == "error":
+            trial.set_user_attr(ERROR_ATTR, "ValueError: bad")
+        if isinstance(value, str):
+            study.tell(trial, state=optuna.trial.TrialState.FAIL)
+        else:
+            study.tell(trial, value + 0.01 * i)
+    return study
+
+
+def test_report_plots_have_one_title_whole_trial_ticks_and_warn_on_few_trials(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from sb3_symvd.zoo.report import StudyReport, history_axes, importance_axes
+
+    study = _study([0.1, "error", 0.5, "stale"])
+    history = history_axes(study)
+    history.figure.canvas.draw()
+    assert all(float(t).is_integer() for t in history.get_xticks())
+
+    report = StudyReport(n_complete=2, n_pruned=0)
+    ax = importance_axes(study, report)
+    assert ax.get_title(loc="left") == "" and ax.get_title().startswith("Hyperparameter importances, ")
+    assert "only 2 complete trials" in ax.get_title() and any("not meaningful" in n for n in report.notes)
+    assert importance_axes(study, StudyReport(n_complete=1, n_pruned=0)) is None
+
+    written = write_study_report(study, ENV_ID, {"kd": 1.0}, dict, prefix=tmp_path / "study")
+    assert "trials: 2 complete, 0 pruned, 2 failed (1 of them stale: worker died)" in written.summary()

@@ -97,48 +97,62 @@ def _importance_evaluator() -> tuple[optuna.importance.BaseImportanceEvaluator, 
         return optuna.importance.PedAnovaImportanceEvaluator(), "PED-ANOVA (scikit-learn not installed, no fANOVA)"
 
 
-def _save_plots(study: optuna.Study, prefix: Path, report: StudyReport) -> None:
-    import matplotlib
+def history_axes(study: optuna.Study) -> Any:
+    """Optuna's optimisation-history plot (matplotlib axes) with whole-number trial ticks."""
     import matplotlib.ticker
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from optuna.visualization import matplotlib as optuna_plots
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         ax = optuna_plots.plot_optimization_history(study)
-        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))  # trial numbers are whole
-        path = prefix.with_name(prefix.name + "_history.png")
-        ax.figure.savefig(path, bbox_inches="tight")
-        plt.close(ax.figure)
-        report.files["optimisation history"] = path
-        if report.n_complete < MIN_IMPORTANCE_TRIALS:
-            report.notes.append(
-                f"parameter importances: skipped, they need at least {MIN_IMPORTANCE_TRIALS} complete trials"
-            )
-            return
-        if report.n_complete < RELIABLE_IMPORTANCE_TRIALS:
-            report.notes.append(
-                f"WARNING: parameter importances from {report.n_complete} complete trials are not meaningful "
-                f"(run at least {RELIABLE_IMPORTANCE_TRIALS}, better tens)"
-            )
-        evaluator, evaluator_name = _importance_evaluator()
-        try:
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))  # trial numbers are whole
+    return ax
+
+
+def importance_axes(study: optuna.Study, report: StudyReport) -> Any | None:
+    """Optuna's parameter-importance plot with one title naming the evaluator (and a warning for few trials), or
+    ``None`` with a note in ``report`` when there are too few complete trials or the evaluator fails."""
+    from optuna.visualization import matplotlib as optuna_plots
+
+    if report.n_complete < MIN_IMPORTANCE_TRIALS:
+        report.notes.append(f"parameter importances: skipped, they need >= {MIN_IMPORTANCE_TRIALS} complete trials")
+        return None
+    few = report.n_complete < RELIABLE_IMPORTANCE_TRIALS
+    if few:
+        report.notes.append(
+            f"WARNING: parameter importances from {report.n_complete} complete trials are not meaningful "
+            f"(run at least {RELIABLE_IMPORTANCE_TRIALS}, better tens)"
+        )
+    evaluator, evaluator_name = _importance_evaluator()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             ax = optuna_plots.plot_param_importances(study, evaluator=evaluator)
-        except (RuntimeError, ValueError) as error:  # e.g. all trials with the same value
-            report.notes.append(f"parameter importances: skipped ({evaluator_name}: {error})")
-            return
-        ax.set_title("", loc="left")  # Optuna's own title sits on the left; ours (centre) would overlap it
-        title = f"Hyperparameter importances, {evaluator_name}"
-        if report.n_complete < RELIABLE_IMPORTANCE_TRIALS:
-            title += f"\n(only {report.n_complete} complete trials: not meaningful)"
-        ax.set_title(title)
-        path = prefix.with_name(prefix.name + "_importances.png")
-        ax.figure.savefig(path, bbox_inches="tight")
-        plt.close(ax.figure)
-        report.files["parameter importances"] = path
-        report.notes.append(f"importance evaluator: {evaluator_name}")
+    except (RuntimeError, ValueError) as error:  # e.g. all trials with the same value
+        report.notes.append(f"parameter importances: skipped ({evaluator_name}: {error})")
+        return None
+    ax.set_title("", loc="left")  # Optuna's own title sits on the left, where ours (centred) would overlap it
+    title = f"Hyperparameter importances, {evaluator_name}"
+    ax.set_title(title + (f"\n(only {report.n_complete} complete trials: not meaningful)" if few else ""))
+    report.notes.append(f"importance evaluator: {evaluator_name}")
+    return ax
+
+
+def _save_plots(study: optuna.Study, prefix: Path, report: StudyReport) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for name, suffix, ax in (
+        ("optimisation history", "_history.png", history_axes(study)),
+        ("parameter importances", "_importances.png", importance_axes(study, report)),
+    ):
+        if ax is not None:
+            path = prefix.with_name(prefix.name + suffix)
+            ax.figure.savefig(path, bbox_inches="tight")
+            plt.close(ax.figure)
+            report.files[name] = path
 
 
 def write_study_report(
