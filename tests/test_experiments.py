@@ -14,7 +14,7 @@ from toy_env import ToyReachGraspEnv
 from sb3_symvd.experiments import RESULT_COLUMNS, collect, get_preset, plan_runs, sweep
 from sb3_symvd.experiments.cli import main, parse_overrides
 from sb3_symvd.experiments.plotting import load_results, results_table
-from sb3_symvd.experiments.stats import iqm, standard_error, stratified_bootstrap_ci
+from sb3_symvd.experiments.stats import iqm, mean_se_text, standard_error, stratified_bootstrap_ci
 
 TOY = "toy_env:ToyReachGraspEnv"
 
@@ -160,6 +160,30 @@ def test_results_table_reports_final_mean_and_standard_error():
     last = frame[(frame.step == 1000) & (frame.config == "symvd") & (frame.task == "block_reaching")]["eval_reward"]
     row = next(line for line in results_table(frame).splitlines() if line.startswith("| SymVD"))
     assert f"{last.mean():.2f} ± {standard_error(last.to_numpy()):.2f} (n=3)" in row
+
+
+def test_a_single_seed_is_printed_without_a_spread():
+    assert mean_se_text(np.array([0.4])) == "0.40 (n=1, no spread)"
+    assert mean_se_text(np.array([0.2, 0.4])) == "0.30 ± 0.10 (n=2)" and mean_se_text(np.array([])) == "–"
+    one_seed = small_results()
+    one_seed = one_seed[one_seed.seed == one_seed.seed.min()]
+    table = results_table(one_seed)
+    assert "(n=1, no spread)" in table and "± 0.00" not in table
+
+
+def test_bad_set_values_exit_2_before_any_run_and_help_shows_defaults(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", "--tasks", TOY, "--out", str(tmp_path), "--set", "algo_kwargs.n_demo_episodes=twenty"])
+    assert exit_info.value.code == 2
+    assert "n_demo_episodes='twenty' (str): expected int" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "--tasks", TOY, "--out", str(tmp_path), "--set", "algo_kwargs.lamda_max=2"])
+    assert "did you mean 'lambda_max'" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir()), "a run folder was created"
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = capsys.readouterr().out
+    assert "(default: 3)" in text and "``" not in text
 
 
 def test_load_results_names_missing_columns(tmp_path):

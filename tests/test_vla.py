@@ -330,3 +330,12 @@ def test_readme_spec_table_lists_every_key_of_every_teacher_kind():
         listed = set(re.findall(r'"(\w+)":', row)) - {"kind"}
         parameters = set(inspect.signature(TEACHER_KINDS[kind]).parameters) - {"base"}  # base: Python objects only
         assert listed == parameters, f"README row {kind!r}: missing {parameters - listed}, extra {listed - parameters}"
+
+
+def test_serve_help_lists_defaults_without_rst(capsys):
+    from sb3_symvd.teachers.__main__ import main as teachers_main
+
+    with pytest.raises(SystemExit):
+        teachers_main(["serve", "--help"])
+    text = capsys.readouterr().out
+    assert "(default: 8000)" in text and "(default: 127.0.0.1)" in text and "``" not in text

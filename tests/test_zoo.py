@@ -300,3 +300,10 @@ def test_report_plots_have_one_title_whole_trial_ticks_and_warn_on_few_trials(tm
 
     written = write_study_report(study, ENV_ID, {"kd": 1.0}, dict, prefix=tmp_path / "study")
     assert "trials: 2 complete, 0 pruned, 2 failed (1 of them stale: worker died)" in written.summary()
+
+
+def test_help_lists_the_plugin_defaults(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = capsys.readouterr().out
+    assert "(default: both)" in text and "(default: paper)" in text and "``" not in text
