@@ -271,3 +271,55 @@ def test_failed_jobs_exit_non_zero_and_bad_input_exits_2(tmp_path):
     )
     assert unreachable.returncode == 1, unreachable.stdout + unreachable.stderr
     assert "not within 0.001 of the target 0.99" in unreachable.stderr.splitlines()[-1]
+
+
+# --------------------------------------------------------------------------------------------- soak (point 6/8)
+def resident_mb() -> float:
+    """This process's resident set size in MB (Linux ``/proc/self/statm``)."""
+    return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(4 * 3600)
+@pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="reads the resident set size from /proc")
+def test_soak_resident_memory_stays_flat_once_the_buffer_is_full(capsys):
+    """20k steps of the CPU preset (block reaching, 64x64, its calibrated teacher) with a 4,000-row buffer, full
+    after ~3k student steps: from then on the resident memory may not grow (no leak per step or per episode).
+    ``SYMVD_SOAK_STEPS`` shortens it; the curve is printed (``-s``) and returned in the assertion message."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_symvd import SymVDSAC
+    from sb3_symvd.experiments import TASKS
+
+    steps = int(os.environ.get("SYMVD_SOAK_STEPS", 20_000))
+    preset = get_preset("cpu")
+    env = make_vec_env(TASKS["block_reaching"], n_envs=1, seed=0, env_kwargs=preset.env_kwargs)
+    model = SymVDSAC(
+        "EquiCnnPolicy",
+        env,
+        teacher=preset.teacher_for("block_reaching"),
+        policy_kwargs=preset.equi_policy_kwargs,
+        seed=0,
+        **{**preset.algo_kwargs, "buffer_size": 4_000},
+    )
+
+    class Resident(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.curve: list[tuple[int, bool, float]] = []
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps % 500 == 0:
+                self.curve.append((self.num_timesteps, bool(self.model.replay_buffer.full), resident_mb()))
+            return True
+
+    recorder = Resident()
+    model.learn(steps, callback=recorder)
+    curve = "\n".join(f"step {s:6d}  buffer full: {full!s:5}  RSS {mb:7.1f} MB" for s, full, mb in recorder.curve)
+    with capsys.disabled():
+        print("\n" + curve)
+    after_full = [mb for _, full, mb in recorder.curve if full]
+    assert len(after_full) >= 4, f"the buffer was full for too little of the run:\n{curve}"
+    growth = max(after_full[1:]) - after_full[0]  # from the first sample with a full buffer
+    assert growth < max(50.0, 0.05 * after_full[0]), f"resident memory grew by {growth:.1f} MB:\n{curve}"

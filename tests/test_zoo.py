@@ -6,7 +6,6 @@ shipped ``zoo_configs/cpu/symvd_sac.yml`` entry with smaller values, so the ship
 
 from __future__ import annotations
 
-import inspect
 import os
 import subprocess
 import sys
@@ -30,6 +29,7 @@ from sb3_symvd.teachers import policy as policy_module
 from sb3_symvd.zoo import PDSearchSpace, ZooConfigError, parse_search_space, register
 from sb3_symvd.zoo.cli import main
 from sb3_symvd.zoo.errors import ZooRunError
+from sb3_symvd.zoo.experiment import check_zoo_hyperparams
 from sb3_symvd.zoo.make_configs import main as make_configs_main
 from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS
 from sb3_symvd.zoo.report import ERROR_ATTR, open_storage, write_study_report
@@ -78,11 +78,11 @@ def test_every_config_covers_every_task_with_valid_keys(algo, preset_folder):
     assert sorted(entries) == sorted(TASKS.values())
     algo_class = ALGOS[algo]
     assert algo_class is (SAC if algo == "sac" else SymVDSAC)
-    accepted = set(inspect.signature(algo_class.__init__).parameters)
     zoo_keys = {"n_timesteps", "n_envs", "env_kwargs", "policy_kwargs"}  # consumed by rl-zoo3 itself
-    for env_id, entry in entries.items():
-        unknown = set(entry) - accepted - zoo_keys
-        assert not unknown, f"{algo} {env_id}: keys {unknown} are not arguments of {algo_class.__name__}"
+    for entry in entries.values():
+        # names and types, as every run checks them; the shipped values need no conversion
+        model_kwargs = {k: v for k, v in entry.items() if k not in zoo_keys}
+        assert check_zoo_hyperparams(algo_class, model_kwargs, algo) == model_kwargs
         if "teacher" in entry:
             parse_teacher_spec(entry["teacher"])
     values = next(iter(entries.values()))
