@@ -225,7 +225,7 @@ def test_optimize_two_trials_in_default_sqlite_storage(tmp_path):
     config = small_config(tmp_path)
     main(
         ["optimize", "--algo", "symvd_sac", "--env", ENV_ID, "-conf", str(config), "-f", str(logs), *ZOO_FLAGS]
-        + [*TRIAL_FLAGS, "--n-trials", "2", "--n-startup-trials", "1", "--pruner", "median"]
+        + [*TRIAL_FLAGS, "--n-trials", "2", "--n-startup-trials", "1", "--pruner", "none"]  # both complete, any values
     )
     db = logs / "symvd_sac" / "optuna.db"
     study_name = f"symvd_sac_{ENV_ID.replace('/', '-')}"
