@@ -285,7 +285,7 @@ def resident_mb() -> float:
 def test_soak_resident_memory_stays_flat_once_the_buffer_is_full(capsys):
     """20k steps of the CPU preset (block reaching, 64x64, its calibrated teacher) with a 4,000-row buffer, full
     after ~3k student steps: from then on the resident memory may not grow (no leak per step or per episode).
-    ``SYMVD_SOAK_STEPS`` shortens it; the curve is printed (``-s``) and returned in the assertion message."""
+    ``SYMVD_SOAK_STEPS`` shortens it; the curve is printed and, as it grows, appended to ``SYMVD_SOAK_LOG``."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -293,6 +293,7 @@ def test_soak_resident_memory_stays_flat_once_the_buffer_is_full(capsys):
     from sb3_symvd.experiments import TASKS
 
     steps = int(os.environ.get("SYMVD_SOAK_STEPS", 20_000))
+    log = os.environ.get("SYMVD_SOAK_LOG")
     preset = get_preset("cpu")
     env = make_vec_env(TASKS["block_reaching"], n_envs=1, seed=0, env_kwargs=preset.env_kwargs)
     model = SymVDSAC(
@@ -312,6 +313,9 @@ def test_soak_resident_memory_stays_flat_once_the_buffer_is_full(capsys):
         def _on_step(self) -> bool:
             if self.num_timesteps % 500 == 0:
                 self.curve.append((self.num_timesteps, bool(self.model.replay_buffer.full), resident_mb()))
+                if log:  # the curve so far, for a run that may be stopped before its end
+                    with open(log, "a") as handle:
+                        handle.write(f"{self.curve[-1]} {time.strftime('%H:%M:%S')}\n")
             return True
 
     recorder = Resident()
