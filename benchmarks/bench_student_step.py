@@ -33,6 +33,7 @@ from typing import Any
 
 import gymnasium as gym
 import torch as th
+from bench_sac_update import predict_ms  # the same latency measurement (this script's folder is on sys.path)
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.logger import Logger
@@ -88,27 +89,14 @@ def _time_updates(model: BaseAlgorithm) -> None:
     model.train = timed_train  # type: ignore[method-assign]
 
 
-def student_steps(model: BaseAlgorithm, steps: int) -> tuple[float, float]:
-    """Wall seconds per student step and the update's share of them, over ``steps`` steps of ``learn``."""
+def student_steps(model: BaseAlgorithm, steps: int) -> tuple[float, float, float]:
+    """Wall seconds per student step, the update's wall seconds and the process CPU seconds per step (the robust
+    figure on a loaded machine), over ``steps`` steps of ``learn``."""
     model.update_seconds = 0.0  # type: ignore[attr-defined]
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     model.learn(steps, reset_num_timesteps=False)
-    wall = time.perf_counter() - start
-    return wall / steps, model.update_seconds / steps  # type: ignore[attr-defined]
-
-
-def predict_ms(model: BaseAlgorithm, reps: int = 200) -> float:
-    """Median latency of a single-observation eval-mode ``predict`` (deterministic)."""
-    obs = model.observation_space.sample()
-    model.policy.set_training_mode(False)
-    for _ in range(5):
-        model.predict(obs, deterministic=True)
-    times = []
-    for _ in range(reps):
-        start = time.perf_counter()
-        model.predict(obs, deterministic=True)
-        times.append(time.perf_counter() - start)
-    return 1e3 * statistics.median(times)
+    wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    return wall / steps, model.update_seconds / steps, cpu / steps  # type: ignore[attr-defined]
 
 
 def twin(name: str) -> str:
@@ -125,11 +113,11 @@ def interleaved(names: list[str], threads: list[int], rounds: int, steps: int) -
         order = runs[r % len(runs) :] + runs[: r % len(runs)]
         for name, n in order:
             th.set_num_threads(n)
-            step, update = student_steps(models[name], steps)
-            per_round[f"{name}@{n}"].append({"step_ms": 1e3 * step, "update_ms": 1e3 * update})
+            step, update, cpu = student_steps(models[name], steps)
+            per_round[f"{name}@{n}"].append({"step_ms": 1e3 * step, "update_ms": 1e3 * update, "cpu_ms": 1e3 * cpu})
         print(f"round {r + 1}/{rounds} done (load {load()})", flush=True)
     th.set_num_threads(1)
-    latency = {name: predict_ms(model) for name, model in models.items()}
+    latency = {name: predict_ms(model, reps=200) for name, model in models.items()}
     table = {}
     for name, n in runs:
         key = f"{name}@{n}"
@@ -139,6 +127,7 @@ def interleaved(names: list[str], threads: list[int], rounds: int, steps: int) -
             "threads": n,
             "step_ms": statistics.median(row["step_ms"] for row in rows),
             "update_ms": statistics.median(row["update_ms"] for row in rows),
+            "cpu_ms": statistics.median(row["cpu_ms"] for row in rows),
             "rounds": rows,
             "predict_ms_1thread": latency[name],
         }
@@ -147,6 +136,9 @@ def interleaved(names: list[str], threads: list[int], rounds: int, steps: int) -
             ratios = [a["step_ms"] / b["step_ms"] for a, b in zip(rows, per_round[ref])]
             entry["ratio_to_sb3"] = statistics.median(ratios)
             entry["ratio_range"] = [min(ratios), max(ratios)]
+            entry["cpu_ratio_to_sb3"] = statistics.median(
+                a["cpu_ms"] / b["cpu_ms"] for a, b in zip(rows, per_round[ref])
+            )
         table[key] = entry
     return table
 
@@ -188,7 +180,7 @@ def profile(name: str, steps: int) -> None:
 
     th.set_num_threads(1)
     model = make_model(name)
-    step, update = student_steps(model, steps)
+    step, update, _ = student_steps(model, steps)
     print(f"{name}: {1e3 * step:.1f} ms/step, update {1e3 * update:.1f} ms ({100 * update / step:.0f}%), load {load()}")
     with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
         student_steps(model, steps)
@@ -199,18 +191,18 @@ def profile(name: str, steps: int) -> None:
 def markdown(table: dict[str, Any], sweeps: list[dict[str, Any]]) -> str:
     lines = [
         "| variant | threads | ms/step (median) | update ms | rest ms | x SB3 CnnPolicy (median, range) "
-        "| predict ms (1 obs, 1 thread) |",
-        "|---|---|---|---|---|---|---|",
+        "| CPU ms/step | x SB3 (CPU) | predict ms (1 obs, 1 thread) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for entry in table.values():
-        ratio = (
-            f"{entry['ratio_to_sb3']:.2f} ({entry['ratio_range'][0]:.2f}-{entry['ratio_range'][1]:.2f})"
-            if "ratio_to_sb3" in entry
-            else "1"
-        )
+        ratio, cpu_ratio = "1", "1"
+        if "ratio_to_sb3" in entry:
+            ratio = f"{entry['ratio_to_sb3']:.2f} ({entry['ratio_range'][0]:.2f}-{entry['ratio_range'][1]:.2f})"
+            cpu_ratio = f"{entry['cpu_ratio_to_sb3']:.2f}"
         lines.append(
             f"| {entry['variant']} | {entry['threads']} | {entry['step_ms']:.0f} | {entry['update_ms']:.0f} | "
-            f"{entry['step_ms'] - entry['update_ms']:.0f} | {ratio} | {entry['predict_ms_1thread']:.2f} |"
+            f"{entry['step_ms'] - entry['update_ms']:.0f} | {ratio} | {entry['cpu_ms']:.0f} | {cpu_ratio} | "
+            f"{entry['predict_ms_1thread']:.2f} |"
         )
     if sweeps:
         lines += ["", "| sweep: variant x processes (1 thread each) | student steps/s (machine) |", "|---|---|"]
