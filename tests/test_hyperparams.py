@@ -87,3 +87,28 @@ def test_dataclass_presets_are_checked_too():
     }
     with pytest.raises(ValueError, match=r"total_timesteps='lots'"):
         check_hyperparams(Preset, {"total_timesteps": "lots"})
+
+
+def test_typed_init_checks_keywords_before_the_constructor_body_runs():
+    from sb3_symvd.common.hyperparams import typed_init
+
+    built = []
+
+    class Base:
+        def __init__(self, env: str, rate: float = 1.0, steps: int = 1):
+            built.append((env, rate, steps))
+
+    class Child(Base):
+        @typed_init
+        def __init__(self, env: str, gain: float = 0.0, **kwargs):
+            super().__init__(env, **kwargs)
+            self.gain = gain
+
+    child = Child("env", gain="3e-5", rate="2", steps=4.0)
+    assert child.gain == 3e-5 and built == [("env", 2.0, 4)]
+    with pytest.raises(ValueError, match=r"Child: steps='many' \(str\): expected int"):
+        Child("env", steps="many")
+    with pytest.raises(ValueError, match="did you mean 'rate'"):
+        Child("env", rat=1.0)
+    assert len(built) == 1, "the constructor body ran despite a bad argument"
+    assert "gain" in constructor_hints(Child) and "steps" in constructor_hints(Child)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import collections.abc
 import difflib
+import functools
 import inspect
 import re
 import types
@@ -35,7 +36,8 @@ class _Mismatch(Exception):
 
 
 def constructor_hints(target: Callable[..., Any]) -> dict[str, Any]:
-    """``{parameter name: type hint}`` of ``target`` (a class: its ``__init__``, following ``**kwargs`` up the MRO).
+    """``{parameter name: type hint}`` of ``target`` (a class: its ``__init__``, following ``**kwargs`` up the MRO;
+    a :func:`typed_init` constructor is read through to the function it wraps).
 
     ``Any`` stands for a missing or unresolvable hint; ``self``, ``*args`` and ``**kwargs`` are not listed.
     """
@@ -44,6 +46,7 @@ def constructor_hints(target: Callable[..., Any]) -> dict[str, Any]:
         functions = [cls.__dict__["__init__"] for cls in target.__mro__ if "__init__" in cls.__dict__]
     hints: dict[str, Any] = {}
     for function in functions:
+        function = inspect.unwrap(function)
         resolved = _resolved_hints(function)
         parameters = inspect.signature(function).parameters.values()
         named = [p for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self"]
@@ -232,3 +235,19 @@ def check_hyperparams(target: Callable[..., Any], kwargs: Mapping[str, Any], wha
         except ValueError as error:
             raise ValueError(f"{what}: {error}") from None
     return checked
+
+
+def typed_init(init: Callable[..., None]) -> Callable[..., None]:
+    """Decorate a constructor so that its keyword arguments pass :func:`check_hyperparams` first.
+
+    The check runs before the constructor's body, hence before any env, buffer or demonstration is built; the
+    constructor receives the converted values. Positional arguments (SB3's ``policy``, ``env``) are not checked.
+    For a constructor that passes ``**kwargs`` on, the parents' parameters along the MRO are checked too.
+    """
+
+    @functools.wraps(init)
+    def checked_init(self: Any, *args: Any, **kwargs: Any) -> None:
+        owner = next(c for c in type(self).__mro__ if c.__dict__.get("__init__") is checked_init)
+        init(self, *args, **check_hyperparams(owner, kwargs))
+
+    return checked_init
