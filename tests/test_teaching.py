@@ -63,7 +63,8 @@ def _check_task_default(model: SymVDSAC, task_name: str) -> None:
     assert buffer.is_demo[: buffer.pos].sum() == 200  # 100 demonstration episodes of 2 steps
     assert np.isfinite(buffer.teacher_actions[: buffer.pos]).all()  # symmetric distillation labels every row
     assert model.logger.name_to_value["train/lambda"] == model.lambda_ == 1.0
-    assert task.name in model.teacher_description or "task default" in model.teacher_description
+    assert model.logger.name_to_value["teacher/spec"] == model.teacher_description  # no dump yet: still recorded
+    assert model.teacher_description.endswith("(task default)")
 
 
 def test_without_a_teacher_a_package_task_uses_its_default_teacher_and_saves_its_spec(tmp_path, capsys):
