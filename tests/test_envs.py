@@ -58,7 +58,7 @@ def test_all_seven_ids_registered():
     assert len(ENV_IDS) == 7
     for task_id in ENV_IDS:
         assert task_id in gym.registry
-        assert gym.spec(task_id).max_episode_steps == 100
+        assert gym.spec(task_id).max_episode_steps == 50
 
 
 def test_env_id_forms_and_unknown_task():
@@ -307,7 +307,10 @@ def test_object_out_of_workspace_ends_the_episode(task_id):
     env = _make(task_id, obs_size=16)
     env.reset(seed=0)
     unwrapped = env.unwrapped
-    unwrapped.place_body(unwrapped.active_objects[0], [WORKSPACE[0, 1] + 0.5, 0.0, 0.05])
+    movable = [body for body in unwrapped.active_objects if pb.getDynamicsInfo(body, -1, unwrapped.client)[0] > 0]
+    if not movable:
+        pytest.skip("the drawer's cabinet is fixed to the floor (its tray cannot leave the workspace)")
+    unwrapped.place_body(movable[0], [WORKSPACE[0, 1] + 0.5, 0.0, 0.05])
     obs, reward, terminated, truncated, info = env.step(np.zeros(5, np.float32))
     assert terminated and not truncated and reward == 0.0
     assert info == {"is_success": False, "invalid_sim": True}
@@ -384,7 +387,7 @@ def test_episode_limit_kwarg_and_time_limit():
     env.unwrapped.park(env.unwrapped.cube)
     assert [env.step(np.zeros(5, np.float32))[3] for _ in range(2)] == [False, True]
     direct = type(env.unwrapped)(obs_size=16)
-    assert direct._max_steps == 100
+    assert direct._max_steps == 50
     env.close()
     direct.close()
 

@@ -84,7 +84,7 @@ def test_bowl_asset_holds_a_cube_and_can_tip(client):
     assert mass == pytest.approx(assets.BOWL_MASS)
     pb.resetBasePositionAndOrientation(bowl, [0.4, 0.0, assets.BOWL_COM_HEIGHT], [0, 0, 0, 1], physicsClientId=client)
     size = _extent(client, bowl)
-    assert 0.165 < size[0] < 0.19 and 0.165 < size[1] < 0.19 and 0.065 < size[2] < 0.085  # AABBs carry margins
+    assert 0.215 < size[0] < 0.24 and 0.215 < size[1] < 0.24 and 0.065 < size[2] < 0.085  # AABBs carry margins
     cube = _cube(client, [0.41, 0.01, 0.15])  # dropped 8 cm above the rim, a bit off-centre
     _settle(client, 1.0)
     cube_pos = np.asarray(pb.getBasePositionAndOrientation(cube, physicsClientId=client)[0])
@@ -184,15 +184,20 @@ def test_drawer_success_threshold():
     env.close()
 
 
-def test_drawer_faces_the_centre_from_its_distance_range():
+def test_drawer_placement_is_bulletarms():
+    """The drawer's centre lies 0.15-0.2 m out along its axis plus up to 0.1 m sideways; its handle faces back toward
+    the centre and starts up to 11 cm from the gripper (BulletArm: 2.5-10.9 cm, mean 6.3)."""
     env = gym.make("symvd/DrawerOpening-v0", obs_size=16).unwrapped
-    for seed in range(10):
+    distances = []
+    for seed in range(20):
         env.reset(seed=seed)
         position = env.body_position(env.drawer)
         handle, axis = assets.handle_pose(env.client, env.drawer)
-        to_centre = WORKSPACE_CENTRE - position[:2]
-        assert 0.15 - 1e-9 <= np.linalg.norm(to_centre) <= 0.2 + 1e-9
-        np.testing.assert_allclose(axis[:2], to_centre / np.linalg.norm(to_centre), atol=1e-6)
+        out = position[:2] - WORKSPACE_CENTRE
+        along, across = -float(out @ axis[:2]), float(out[0] * axis[1] - out[1] * axis[0])
+        assert 0.15 - 1e-9 <= along <= 0.2 + 1e-9 and abs(across) <= 0.1 + 1e-9
+        distances.append(np.linalg.norm(handle[:2] - env.gripper_position[:2]))
+    assert 0.005 < min(distances) and max(distances) < 0.115 and 0.04 < np.mean(distances) < 0.08
     env.close()
 
 
@@ -209,7 +214,7 @@ def test_picking_draws_every_object_and_parks_the_rest():
 
 
 # -------------------------------------------------------------------------------------- reactive experts
-def _run_planner(env, max_steps: int = 100) -> bool:
+def _run_planner(env, max_steps: int = 50) -> bool:
     for _ in range(max_steps):
         _, _, terminated, truncated, info = env.step(env.planner_action())
         if terminated or truncated:

@@ -96,8 +96,9 @@ TASK_TABLE: dict[str, Task] = {
 TASKS: dict[str, str] = {name: task.entry_point for name, task in TASK_TABLE.items()}
 #: The gymnasium ids of all tasks.
 ENV_IDS: tuple[str, ...] = tuple(f"symvd/{name}-v0" for name in TASKS)
-#: Default episode limit of the registered ids (gymnasium's TimeLimit; the reference uses 100).
-DEFAULT_MAX_EPISODE_STEPS = 100
+#: Default episode limit of the registered ids (gymnasium's TimeLimit): 50 steps, as BulletArm's closed-loop tasks
+#: and the paper.
+DEFAULT_MAX_EPISODE_STEPS = 50
 
 
 def register_envs() -> None:

@@ -9,7 +9,8 @@ with ``p.resetBasePositionAndOrientation``. Local frames (metres):
   The cabinet is a fixed base; the tray (0.3 kg) slides against a joint damping of 5 N s/m (it stops ~0.1 s after
   a pull instead of gliding on).
 * **bowl** (:func:`load_bowl`): one dynamic rigid body (0.1 kg) made of a base disc and a ring of 16 slanted wall
-  plates (all convex, so it can tip over and be pushed), 17 cm across at the rim, 7 cm tall; body frame at its
+  plates (all convex, so it can tip over and be pushed), 22 cm across at the rim, 6.9 cm tall (BulletArm's bowl at
+  its block-in-bowl scale); body frame at its
   centre of mass, :data:`BOWL_COM_HEIGHT` above the centre of its base.
 * **picking objects** (:data:`PICKING_OBJECTS`, :func:`load_picking_object`): small compound shapes (box, cylinder,
   capsule, L, T, dumbbell, sphere) with a known grasp point and the local direction across which a parallel
@@ -46,9 +47,10 @@ HANDLE_STANDOFF = 0.07
 HANDLE_X = CABINET_SIZE[0] / 2 + HANDLE_STANDOFF
 
 #: Bowl geometry (m) and mass (kg).
-BOWL_RIM_RADIUS = 0.085
-BOWL_BASE_RADIUS = 0.05
-BOWL_HEIGHT = 0.07
+BOWL_RIM_RADIUS = 0.11
+BOWL_BASE_RADIUS = 0.065
+BOWL_HEIGHT = 0.069
+BOWL_BASE_THICKNESS = 0.008
 BOWL_MASS = 0.1
 BOWL_COM_HEIGHT = 0.025
 
@@ -231,7 +233,7 @@ def _compound_urdf(
 
 
 def _bowl_parts(n_segments: int = 16) -> list[_Part]:
-    base_t = 0.008
+    base_t = BOWL_BASE_THICKNESS
     wall_t = 0.006
     r0, r1, h = BOWL_BASE_RADIUS, BOWL_RIM_RADIUS, BOWL_HEIGHT
     tilt = math.atan2(r1 - r0, h - base_t)
@@ -293,7 +295,7 @@ PICKING_OBJECTS: tuple[PickingObject, ...] = (
     PickingObject(
         "box",
         (_Part("box", (0.036, 0.07, 0.05), (0, 0, 0.025)),),
-        mass=0.08,
+        mass=0.1,
         com=(0, 0, 0.025),
         grasp_xy=(0, 0),
         grasp_z=0.03,
@@ -303,7 +305,7 @@ PICKING_OBJECTS: tuple[PickingObject, ...] = (
     PickingObject(
         "cylinder",
         (_Part("cylinder", (0.02, 0.07), (0, 0, 0.035)),),
-        mass=0.08,
+        mass=0.1,
         com=(0, 0, 0.035),
         grasp_xy=(0, 0),
         grasp_z=0.04,
@@ -313,7 +315,7 @@ PICKING_OBJECTS: tuple[PickingObject, ...] = (
     PickingObject(
         "capsule",
         (_Part("capsule", (0.018, 0.05), (0, 0, 0.018), _LYING),),
-        mass=0.06,
+        mass=0.1,
         com=(0, 0, 0.018),
         grasp_xy=(0, 0),
         grasp_z=0.018,
@@ -323,7 +325,7 @@ PICKING_OBJECTS: tuple[PickingObject, ...] = (
     PickingObject(
         "sphere",
         (_Part("sphere", (0.024,), (0, 0, 0.024)),),
-        mass=0.05,
+        mass=0.1,
         com=(0, 0, 0.024),
         grasp_xy=(0, 0),
         grasp_z=0.024,
@@ -336,7 +338,7 @@ PICKING_OBJECTS: tuple[PickingObject, ...] = (
             _Part("box", (0.03, 0.08, 0.04), (0, 0, 0.02)),
             _Part("box", (0.04, 0.03, 0.04), (0.035, 0.025, 0.02)),
         ),
-        mass=0.08,
+        mass=0.1,
         com=(0.01, 0.005, 0.02),
         grasp_xy=(0.0, -0.005),
         grasp_z=0.025,
@@ -349,7 +351,7 @@ PICKING_OBJECTS: tuple[PickingObject, ...] = (
             _Part("box", (0.03, 0.09, 0.04), (0, 0, 0.02)),
             _Part("box", (0.05, 0.024, 0.04), (0.04, 0, 0.02)),
         ),
-        mass=0.08,
+        mass=0.1,
         com=(0.012, 0, 0.02),
         grasp_xy=(0.045, 0.0),
         grasp_z=0.025,
@@ -363,7 +365,7 @@ PICKING_OBJECTS: tuple[PickingObject, ...] = (
             _Part("sphere", (0.022,), (0, 0.045, 0.022)),
             _Part("sphere", (0.022,), (0, -0.045, 0.022)),
         ),
-        mass=0.07,
+        mass=0.1,
         com=(0, 0, 0.022),
         grasp_xy=(0.0, 0.0),
         grasp_z=0.022,

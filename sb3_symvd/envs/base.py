@@ -3,39 +3,54 @@
 Scene and robot
     A Franka Panda (``pybullet_data``; base 5 cm behind the world origin) over a floor at z = 0, driven in
     end-effector space (see :mod:`sb3_symvd.envs.robot`; objects move only through finger contacts, no grasp
-    constraint). Workspace ``WORKSPACE = [[0.25, 0.65], [-0.2, 0.2], [0.01, 0.25]]`` (x, y, z
-    in metres; the TCP is clipped to it); its centre ``WORKSPACE_CENTRE = (0.45, 0)`` is the centre of every C4
-    rotation. Each episode starts with the gripper at the centre, z 0.2, yaw 0, open. Physics at 240 Hz,
-    ``n_substeps`` (20) sub-steps per action; the arm's joint targets follow a smoothstep ramp over the first 15.
+    constraint). Workspace ``WORKSPACE = [[0.3, 0.6], [-0.15, 0.15], [0.01, 0.25]]`` (x, y, z in metres,
+    BulletArm's closed-loop workspace; the TCP is clipped to it); its centre ``WORKSPACE_CENTRE = (0.45, 0)`` is the
+    centre of every C4 rotation. Each episode starts with the gripper at the centre, z 0.2, yaw 0, open. Physics at
+    240 Hz, ``n_substeps`` (24) sub-steps per action; the arm's joint targets follow a smoothstep ramp over the
+    first 21. A contact reflex (like the real Panda's) stops the arm for the rest of the action, back where the
+    strain began, once contacts press the hand up by more than ``PRESS_LIMIT`` while it moves down, or resist its
+    motion by more than ``PUSH_LIMIT`` for ``PUSH_SUBSTEPS`` physics steps: without it the stiff arm drives fingers
+    and objects centimetres into each other and the floor.
 
-Action ``Box(-1, 1, (5,))`` = ``[p, dx, dy, dz, dtheta]`` (``sb3_symvd.symmetry.BULLETARM_LAYOUT``)
+Action ``Box(-1, 1, (5,))`` = ``[p, dx, dy, dz, dtheta]`` (the env's ``action_layout``, by default
+``sb3_symvd.symmetry.BULLETARM_LAYOUT``)
     ``p`` -> gripper opening ``(p + 1) / 2`` of its 8 cm stroke; ``dx, dy, dz`` -> +-0.05 m world-frame moves of the
-    TCP from its measured position; ``dtheta`` -> +-``dtheta_scale`` (pi/8 default, pi/4 an option) of yaw. NaN/inf
-    or wrongly shaped actions raise ``ValueError``; finite ones are clipped to the box.
+    TCP from its measured position; ``dtheta`` -> +-``dtheta_scale`` (pi/4 default, the paper's and BulletArm's
+    45 degrees; pi/8 an option) of yaw. NaN/inf or wrongly shaped actions raise ``ValueError``; finite ones are
+    clipped to the box.
+
+Yaw (exact under quarter turns)
+    The gripper is symmetric under a half turn, so its state is its yaw modulo pi; the commanded yaw is never
+    clipped, and every turn by ``dtheta`` is executed as such. The hand's physical yaw stays in ``YAW_RANGE``
+    (where the IK is exact): before a turn that would leave it, the arm is re-seated with the hand half a turn
+    around (same TCP, same finger opening: the same gripper geometry). Resets and scene rotations set the yaw modulo
+    pi, so a quarter-turned scene driven by ``R_g(a)`` reproduces the episode, except for the arm's own posture
+    above the gripper (its base does not turn).
 
 Observation ``Box(0, 1, (2, obs_size, obs_size), float32)``
     Channel 0: an orthographic top-down heightmap centred on the gripper, metric heights in metres above the
-    floor (0 = floor), image side ``1.5 x 0.4 m`` = 0.6 m, rows along world +x and columns along world +y (so
+    floor (0 = floor), image side ``1.5 x 0.3 m`` = 0.45 m (BulletArm's), rows along world +x and columns along
+    world +y (so
     ``torch.rot90(obs, 1, dims=(-2, -1))`` is a +90 degree turn of the scene, matching ``symmetry.C4``). The gripper
     is painted in as its two finger footprints at the TCP's height (the pads' centre, 1.1 cm above the finger tips,
     so that it stays visible at the lowest TCP height of 0.01 m); the arm is not drawn. Channel 1: the
-    holding bit (both fingers touch an object with near-horizontal normals) as a constant plane.
+    holding bit (:meth:`is_holding`: an object is gripped between the two finger pads) as a constant plane.
 
 Reward, episode end, info
-    Sparse reward 1 on success, ``terminated`` on success or on a broken simulation (an object left the
-    workspace margin, NaN, or the arm diverged: ``info["invalid_sim"] = True``); ``truncated`` at the step limit.
-    ``info["is_success"]`` follows the SB3 / rl-zoo3 convention.
-    Step limit: the registered ids carry ``max_episode_steps=100`` (gymnasium's ``TimeLimit``; pass
-    ``gym.make(id, max_episode_steps=50)`` to change it). The env kwarg ``max_steps`` sets an internal limit as
-    well; left ``None`` it is 100 when the class is built directly and off under ``gym.make`` (the TimeLimit rules).
+    Sparse reward 1 on success, ``terminated`` on success or when the episode is invalid (as in BulletArm: an
+    object not held left the workspace square; or NaN, or the arm diverged: ``info["invalid_sim"] = True``);
+    ``truncated`` at the step limit. ``info["is_success"]`` follows the SB3 / rl-zoo3 convention.
+    Step limit: the registered ids carry ``max_episode_steps=50`` (gymnasium's ``TimeLimit``; pass
+    ``gym.make(id, max_episode_steps=100)`` to change it). The env kwarg ``max_steps`` sets an internal limit as
+    well; left ``None`` it is 50 when the class is built directly and off under ``gym.make`` (the TimeLimit rules).
 
 Kwargs (every task)
-    ``obs_size`` (128; even), ``max_steps`` (see above), ``dtheta_scale`` (pi/8), ``init_sector=(lo, hi)``
+    ``obs_size`` (128; even), ``max_steps`` (see above), ``dtheta_scale`` (pi/4), ``init_sector=(lo, hi)``
     (radians: keep only initial scenes whose ``scene_angle()`` - by default the polar angle of the first object
     about the workspace centre - lies in ``[lo, hi)`` modulo 2 pi, e.g. ``(0, pi/2)`` for one quadrant),
     ``init_rotation=k`` (rotate every initial scene, gripper included, by k quarter turns about the centre: with
     ``init_sector`` this is the paper's evaluation on unseen symmetric transformations), ``render_mode``
-    (``"rgb_array"``: :meth:`render` returns the front view), ``n_substeps`` (20).
+    (``"rgb_array"``: :meth:`render` returns the front view), ``n_substeps`` (24).
 
 Teacher-side methods (call them through ``vec_env.env_method``)
     :meth:`planner_action` (scripted expert on privileged state, reactive: valid from any state),
@@ -62,7 +77,8 @@ Writing a task (subclass API)
       those points in place), ``scene_angle()``, ``_sim_valid()``.
 
     Bodies made with ``add_block``/``add_body`` are "objects": they rotate with the scene, are checked for leaving
-    the workspace, count for the holding bit and are drawn in the heightmap. All bodies are created once; each reset
+    the workspace (unless fixed to the floor, like the drawer's cabinet), count for the holding bit and are drawn
+    in the heightmap. All bodies are created once; each reset
     restores the pybullet state saved after ``_build_scene`` (deterministic, no reloads) before ``_reset_scene``.
     A body not used in an episode can be put aside with :meth:`park` (hidden, ignored until the next reset).
 """
@@ -79,21 +95,36 @@ import pybullet as pb
 import pybullet_data
 from gymnasium import spaces
 
+from sb3_symvd.envs import DEFAULT_MAX_EPISODE_STEPS
 from sb3_symvd.envs.camera import HeightmapCamera, front_view, paint_gripper
 from sb3_symvd.envs.robot import MAX_OPENING, PandaRobot
-from sb3_symvd.symmetry import DTHETA, DX, DY, DZ, GRIPPER
+from sb3_symvd.symmetry import BULLETARM_LAYOUT, ActionLayout
 
-#: x, y, z bounds of the TCP (metres).
-WORKSPACE = np.array([[0.25, 0.65], [-0.2, 0.2], [0.01, 0.25]])
+#: x, y, z bounds of the TCP (metres): BulletArm's closed-loop workspace, 0.3 m square.
+WORKSPACE = np.array([[0.3, 0.6], [-0.15, 0.15], [0.01, 0.25]])
 #: Centre of the workspace in the plane: the centre of every scene rotation.
 WORKSPACE_CENTRE = WORKSPACE[:2].mean(axis=1)
 START_Z = 0.2
 #: Largest translation per action (metres).
 STEP_SIZE = 0.05
-#: Physical yaw limit of the gripper (the IK stays exact within it); yaws are equivalent modulo pi.
-YAW_LIMIT = math.pi / 2 + math.pi / 8
+#: Side of the heightmap over the workspace width (BulletArm's ``view_scale``: 0.45 m for the 0.3 m workspace).
+VIEW_SCALE = 1.5
+#: Range of the hand's physical yaw (radians) in which the Panda's IK is exact everywhere in the workspace (near
+#: the workspace's near corners, at the floor, it is no wider). It is wider than pi + pi/4, so that any turn from
+#: inside it ends inside it, or inside it after the re-seat of the hand half a turn around (see ``step``).
+YAW_RANGE = (-5 * math.pi / 8, 5 * math.pi / 8)
+#: A contact force reflex (like the real Panda's): an action's arm motion stops once the net contact force on the
+#: arm and hand pushes up with more than ``PRESS_LIMIT`` while it moves down, or against its planar motion with more
+#: than ``PUSH_LIMIT`` (newtons), instead of the stiff arm driving fingers and objects into each other and the
+#: floor. (A push may take more force than a press: a finger meeting a 0.5 kg block at speed takes ~150 N.)
+PRESS_LIMIT = 15.0
+PUSH_LIMIT = 50.0
+#: A push stops the arm only after this many physics steps in a row (the one-step force spike of a finger meeting a
+#: block at speed is no reason to stop; a press stops it at once).
+PUSH_SUBSTEPS = 3
+#: Constraint solver iterations per physics step.
+SOLVER_ITERATIONS = 100
 _PARK_X = 5.0
-_INVALID_MARGIN = 0.1
 
 
 def rotate_points(points: np.ndarray, quarter_turns: int) -> np.ndarray:
@@ -132,6 +163,28 @@ def rotate_state(state: dict[str, np.ndarray], quarter_turns: int) -> dict[str, 
     return out
 
 
+def _strain(
+    points: np.ndarray, normal: np.ndarray, friction: np.ndarray, tcp: np.ndarray, move: np.ndarray, turn: float
+) -> tuple[bool, bool]:
+    """How the contact forces on the robot (``normal`` and ``friction`` forces ``(n, 3)`` at ``points`` ``(n, 3)``)
+    oppose the action's motion (the TCP ``move`` ``(3,)`` and the ``turn`` about +z through ``tcp``): ``pressed``,
+    the hand is pushed up by contact normals while it moves down; ``pushed``, the contacts resist the commanded
+    motion of their points. Moving away from a contact is neither."""
+    pressed = move[2] < -1e-3 and normal[:, 2].sum() > PRESS_LIMIT
+    forces = normal + friction
+    lever = points - tcp
+    motion = move + turn * np.stack([-lever[:, 1], lever[:, 0], np.zeros(len(points))], axis=-1)
+    length = np.linalg.norm(motion, axis=-1)
+    moving = length > 1e-4
+    resisting = -float(np.sum(np.einsum("ij,ij->i", forces[moving], motion[moving]) / length[moving]))
+    return bool(pressed), resisting > PUSH_LIMIT
+
+
+def _is_fixed(client: int, body: int) -> bool:
+    """Whether a body's base is fixed to the world (pybullet gives a fixed base zero mass)."""
+    return pb.getDynamicsInfo(body, -1, physicsClientId=client)[0] == 0.0
+
+
 class ManipulationEnv(gym.Env):
     """Base class of the closed-loop pybullet tasks (see the module docstring for the full contract)."""
 
@@ -140,19 +193,21 @@ class ManipulationEnv(gym.Env):
     instruction: ClassVar[str] = ""
     workspace: ClassVar[np.ndarray] = WORKSPACE
     workspace_centre: ClassVar[np.ndarray] = WORKSPACE_CENTRE
-    #: Sampling defaults (DESIGN.md section 6): object centres this far apart and from the workspace edge.
+    #: Which action component is which (the indices are read from here, never hard-coded).
+    action_layout: ClassVar[ActionLayout] = BULLETARM_LAYOUT
+    #: Sampling defaults (BulletArm's): object centres this far apart and from the workspace edge.
     min_object_distance: ClassVar[float] = 0.12
-    edge_padding: ClassVar[float] = 0.12
+    edge_padding: ClassVar[float] = 0.06
 
     def __init__(
         self,
         obs_size: int = 128,
         max_steps: int | None = None,
-        dtheta_scale: float = math.pi / 8,
+        dtheta_scale: float = math.pi / 4,
         init_sector: tuple[float, float] | None = None,
         init_rotation: int = 0,
         render_mode: str | None = None,
-        n_substeps: int = 20,
+        n_substeps: int = 24,
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
@@ -174,13 +229,19 @@ class ManipulationEnv(gym.Env):
         self.n_substeps = int(n_substeps)
         self._max_steps_kwarg = max_steps
 
-        self.camera = HeightmapCamera(self.obs_size, 1.5 * (WORKSPACE[0, 1] - WORKSPACE[0, 0]))
+        names = self.action_layout.names
+        self._gripper_index, self._z_index = names.index("p"), names.index("dz")
+        self._move_indices = [*self.action_layout.planar, self._z_index]
+        self._yaw_index = self.action_layout.yaw
+        self.camera = HeightmapCamera(self.obs_size, VIEW_SCALE * (WORKSPACE[0, 1] - WORKSPACE[0, 0]))
         self.observation_space = spaces.Box(0.0, 1.0, (2, self.obs_size, self.obs_size), np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (self.action_layout.dim,), np.float32)
 
         self.client = pb.connect(pb.DIRECT)
         pb.setGravity(0, 0, -9.81, physicsClientId=self.client)
         pb.setTimeStep(1.0 / 240.0, physicsClientId=self.client)
+        # twice pybullet's 50 solver iterations: a finger pushing a cube at speed sinks up to 7 mm into it with 50
+        pb.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=self.client)
         pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         self.floor = pb.loadURDF("plane.urdf", physicsClientId=self.client)
         self.robot = PandaRobot(self.client, kinematic_client=self.camera.client)
@@ -188,6 +249,8 @@ class ManipulationEnv(gym.Env):
         self._active: list[int] = []
         self._markers: list[tuple[int, int]] = []
         self._build_scene()
+        #: Objects that can move (a fixed base, like the drawer's cabinet, cannot leave the workspace).
+        self._movable = [body for body in self.objects if not _is_fixed(self.client, body)]
         self._snapshot = pb.saveState(physicsClientId=self.client)
         self._yaw = 0.0
         self._steps = 0
@@ -357,12 +420,13 @@ class ManipulationEnv(gym.Env):
             ``yaw_period`` (pi for the symmetric gripper; pi/2 to align with a cube).
         :param opening: gripper opening in [0, 1].
         """
-        action = np.zeros(5, dtype=np.float32)
+        action = np.zeros(self.action_layout.dim, dtype=np.float32)
         delta = (np.asarray(target_pos, dtype=np.float64) - self.gripper_position) / STEP_SIZE
-        action[[DX, DY, DZ]] = np.clip(delta, -1.0, 1.0)
+        action[self._move_indices] = np.clip(delta, -1.0, 1.0)
         if target_yaw is not None:
-            action[DTHETA] = np.clip(wrap_angle(target_yaw - self._yaw, yaw_period) / self.dtheta_scale, -1.0, 1.0)
-        action[GRIPPER] = 2.0 * float(np.clip(opening, 0.0, 1.0)) - 1.0
+            turn = wrap_angle(target_yaw - self._yaw, yaw_period) / self.dtheta_scale
+            action[self._yaw_index] = np.clip(turn, -1.0, 1.0)
+        action[self._gripper_index] = 2.0 * float(np.clip(opening, 0.0, 1.0)) - 1.0
         return action
 
     def sweep_action(
@@ -412,7 +476,7 @@ class ManipulationEnv(gym.Env):
         else:
             raise RuntimeError(f"no initial scene of {self.task_name} in init_sector={self.init_sector} in 1000 draws")
         self._yaw = 0.0
-        self.robot.teleport(np.array([*WORKSPACE_CENTRE, START_Z]), 0.0, MAX_OPENING)
+        self.robot.teleport(np.array([*WORKSPACE_CENTRE, START_Z]), self._yaw, MAX_OPENING)
         self.rotate_scene(self.init_rotation)
         self._steps = 0
         self._needs_reset = False
@@ -422,21 +486,43 @@ class ManipulationEnv(gym.Env):
         if self._needs_reset:
             raise RuntimeError("call reset() before step() (and after an episode has ended)")
         action = np.asarray(action, dtype=np.float64)
-        if action.shape != (5,):
-            raise ValueError(f"action must have shape (5,) = [p, dx, dy, dz, dtheta], got shape {action.shape}")
+        if action.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape} = {list(self.action_layout.names)}, "
+                f"got shape {action.shape}"
+            )
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action must be finite, got {action}")
         action = np.clip(action, -1.0, 1.0)
-        target = np.clip(self.gripper_position + action[[DX, DY, DZ]] * STEP_SIZE, WORKSPACE[:, 0], WORKSPACE[:, 1])
-        self._yaw = float(np.clip(self._yaw + action[DTHETA] * self.dtheta_scale, -YAW_LIMIT, YAW_LIMIT))
-        self.robot.set_gripper((action[GRIPPER] + 1.0) / 2.0 * MAX_OPENING)
+        move = action[self._move_indices] * STEP_SIZE
+        tcp = self.gripper_position
+        target = np.clip(tcp + move, WORKSPACE[:, 0], WORKSPACE[:, 1])
+        turn = action[self._yaw_index] * self.dtheta_scale
+        yaw = self._yaw + turn
+        if not YAW_RANGE[0] <= yaw <= YAW_RANGE[1]:
+            # The gripper looks and acts the same half a turn around: re-seat the arm with the hand there (same TCP,
+            # same finger opening; the arm is nearly at rest between actions), then turn as asked.
+            half_turn = math.copysign(math.pi, yaw)
+            self._yaw, yaw = self._yaw - half_turn, yaw - half_turn
+            self.robot.teleport(self.gripper_position, self._yaw, self.robot.opening())
+        self._yaw = yaw
+        self.robot.set_gripper((action[self._gripper_index] + 1.0) / 2.0 * MAX_OPENING)
         start, goal = self.robot.plan_arm(target, self._yaw)
-        ramp = self.n_substeps * 3 // 4
+        ramp = self.n_substeps - 3
+        moving, strained, unstrained = True, 0, start
         for i in range(self.n_substeps):
-            if i < ramp:  # smoothstep profile: no velocity jump at either end (held objects do not slip)
+            if moving and i < ramp:  # smoothstep profile: no velocity jump at either end (held objects do not slip)
                 s = (i + 1) / ramp
                 self.robot.drive_arm(start + (goal - start) * (s * s * (3.0 - 2.0 * s)))
             pb.stepSimulation(physicsClientId=self.client)
+            if moving:
+                pressed, pushed = _strain(*self.robot.contact_forces(), tcp, target - tcp, turn)
+                strained = strained + 1 if pushed else 0
+                if pressed or strained >= PUSH_SUBSTEPS:  # stop, back where the strain began
+                    self.robot.drive_arm(unstrained)
+                    moving = False
+                elif not strained:
+                    unstrained = self.robot.arm_targets
         self._steps += 1
 
         valid = self._generic_sim_valid(target) and self._sim_valid()
@@ -451,7 +537,7 @@ class ManipulationEnv(gym.Env):
     def _max_steps(self) -> int | None:
         if self._max_steps_kwarg is not None:
             return self._max_steps_kwarg
-        return None if self.spec is not None else 100
+        return None if self.spec is not None else DEFAULT_MAX_EPISODE_STEPS
 
     def render(self) -> np.ndarray | None:
         """``render_mode="rgb_array"``: the front view (uint8 ``(224, 224, 3)``)."""
@@ -526,11 +612,15 @@ class ManipulationEnv(gym.Env):
         return (angle - lo) % (2 * math.pi) < (hi - lo)
 
     def _generic_sim_valid(self, target: np.ndarray) -> bool:
-        lo = np.array([*(WORKSPACE[:2, 0] - _INVALID_MARGIN), -0.05])
-        hi = np.array([*(WORKSPACE[:2, 1] + _INVALID_MARGIN), 0.6])
+        """BulletArm's rule: every movable object not held has its centre inside the workspace square (and
+        below 0.6 m); plus finite poses and a TCP that followed its target."""
+        lo = np.array([*WORKSPACE[:2, 0], -0.05])
+        hi = np.array([*WORKSPACE[:2, 1], 0.6])
         for body in self._active:
             pos = self.body_position(body)
-            if not (np.all(np.isfinite(pos)) and np.all(pos >= lo) and np.all(pos <= hi)):
+            if not np.all(np.isfinite(pos)):
+                return False
+            if body in self._movable and not (np.all(pos >= lo) and np.all(pos <= hi)) and not self.is_holding(body):
                 return False
         tcp = self.gripper_position
         return bool(np.all(np.isfinite(tcp)) and np.linalg.norm(tcp - target) < 0.1)

@@ -8,21 +8,25 @@ import numpy as np
 
 from sb3_symvd.envs.base import ManipulationEnv
 
-_HALF = (0.05, 0.05, 0.025)
+_HALF = (0.04, 0.04, 0.025)
+#: The sweep starts this far behind the pulled block's centre (metres).
+PULL_OFFSET = 0.07
 
 
 class BlockPullingEnv(ManipulationEnv):
-    """Two flat blocks (10 x 10 x 5 cm, 0.5 kg, friction 1), centres 0.17 m apart, uniform yaws, placed at least
-    0.08 m from the workspace edge. Success: the blocks touch (closest distance below 2 mm).
+    """Two flat blocks (8 x 8 x 5 cm, 0.5 kg, friction 1) placed independently in the central 0.164 m square, centres
+    at least 0.136 m apart, uniform yaws (BulletArm's scene). Success: the blocks touch (closest distance below 2 mm).
 
-    Expert: open gripper, jaw across the line between the blocks, behind the block nearer to the gripper on the
-    far side from the other (10 cm: clear of a turned block's corners), down to z 0.03, sweep toward the other block.
+    Expert: gripper half closed (its 4 cm gap stops a block from slipping between the fingers), jaw across the line
+    between the blocks, behind one block on the far side from the other (7 cm from its centre: clear of a turned
+    block's corners; the block whose start point lies in the workspace and nearer to the gripper), down to z 0.03,
+    sweep toward the other block.
     """
 
     task_name = "block_pulling"
     instruction = "Pull one of the two blocks to make contact with the other block."
-    separation = 0.17
-    edge_padding = 0.08
+    min_object_distance = 0.136
+    edge_padding = 0.068
 
     def _build_scene(self) -> None:
         self.blocks = (
@@ -31,13 +35,7 @@ class BlockPullingEnv(ManipulationEnv):
         )
 
     def _reset_scene(self, rng: np.random.Generator) -> None:
-        for _ in range(10_000):
-            (first,) = self.sample_positions(rng, 1)
-            angle = rng.uniform(0.0, 2 * math.pi)
-            second = first + self.separation * np.array([math.cos(angle), math.sin(angle)])
-            if self.in_sampling_square(second):
-                break
-        for body, xy in zip(self.blocks, (first, second)):
+        for body, xy in zip(self.blocks, self.sample_positions(rng, 2)):
             self.place_body(body, [*xy, _HALF[2]], rng.uniform(0.0, 2 * math.pi))
 
     def _is_success(self) -> bool:
@@ -46,9 +44,12 @@ class BlockPullingEnv(ManipulationEnv):
     def _planner_action(self) -> np.ndarray:
         a, b = (self.body_position(body)[:2] for body in self.blocks)
         gripper = self.gripper_position[:2]
-        behind = {}
-        for name, (pulled, other) in {"a": (a, b), "b": (b, a)}.items():
+        options = []
+        for pulled, other in ((a, b), (b, a)):
             u = (other - pulled) / np.linalg.norm(other - pulled)
-            behind[name] = (pulled - 0.1 * u, other, u)
-        start, end, u = min(behind.values(), key=lambda item: float(np.linalg.norm(item[0] - gripper)))
-        return self.sweep_action(start, end, z_low=0.03, yaw=math.atan2(u[1], u[0]), opening=1.0)
+            start = pulled - PULL_OFFSET * u
+            outside = float(np.abs(start - np.clip(start, *self.workspace[:2].T)).max())
+            options.append((outside > 0.0, float(np.linalg.norm(start - gripper)), start, other, u))
+        _, _, start, end, u = min(options, key=lambda option: option[:2])
+        start = np.clip(start, *self.workspace[:2].T)
+        return self.sweep_action(start, end, z_low=0.03, yaw=math.atan2(u[1], u[0]), opening=0.5)

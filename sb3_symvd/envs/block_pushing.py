@@ -10,16 +10,20 @@ import pybullet as pb
 from sb3_symvd.envs.base import ManipulationEnv, rotate_points
 
 _CUBE_HALF = 0.025
-#: The goal pad (visual only, no physics): 8 x 8 cm, 1 cm tall.
-GOAL_HALF_EXTENTS = (0.04, 0.04, 0.005)
+#: The goal pad (visual only, no physics): BulletArm's 7.7 cm square, drawn 1 cm tall.
+GOAL_HALF_EXTENTS = (0.0385, 0.0385, 0.005)
+#: The push starts this far behind the cube's centre (metres).
+PUSH_OFFSET = 0.06
 
 
 class BlockPushingEnv(ManipulationEnv):
-    """One 5 cm cube and a goal at least 0.09 m away (both at least 0.12 m from the workspace edge). The goal is a
-    visual-only 8 x 8 cm pad, 1 cm tall (no collision shape), drawn in the heightmap and the front view.
+    """One 5 cm cube and a goal at least 0.09 m away, both in the central 0.17 m square. The goal is a visual-only
+    7.7 x 7.7 cm pad, 1 cm tall (no collision shape), drawn in the heightmap and the front view (BulletArm draws it
+    as a 2 cm dip, which a heightmap of heights above the floor cannot show).
     Success: the cube's centre is within 0.05 m of the goal's centre in the plane.
 
-    Expert: jaw across the push line, gripper half closed, 8 cm behind the cube on the far side from the goal, down to
+    Expert: jaw across the push line, gripper half closed, 6 cm behind the cube's centre on the far side from the
+    goal (clear of a turned cube's corners, close enough that the push starts slowly, without a flick), down to
     z 0.025, push to 3.5 cm past the goal.
     """
 
@@ -27,6 +31,7 @@ class BlockPushingEnv(ManipulationEnv):
     instruction = "Push the block onto the goal square."
     success_distance = 0.05
     min_goal_distance = 0.09
+    edge_padding = 0.065
 
     def _build_scene(self) -> None:
         self.cube = self.add_block()
@@ -67,5 +72,5 @@ class BlockPushingEnv(ManipulationEnv):
         cube = self.body_position(self.cube)[:2]
         u = (self.goal[:2] - cube) / max(np.linalg.norm(self.goal[:2] - cube), 1e-9)
         return self.sweep_action(
-            cube - 0.08 * u, self.goal[:2] + 0.035 * u, z_low=0.025, yaw=math.atan2(u[1], u[0]), opening=0.5
+            cube - PUSH_OFFSET * u, self.goal[:2] + 0.035 * u, z_low=0.025, yaw=math.atan2(u[1], u[0]), opening=0.5
         )

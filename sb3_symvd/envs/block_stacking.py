@@ -5,16 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pybullet as pb
 
 from sb3_symvd.envs.base import ManipulationEnv
-from sb3_symvd.envs.grasping import (
-    SETTLED_SPEED,
-    carry_action,
-    closing_yaw,
-    forget_contacts,
-    grasp_action,
-    object_speed,
-)
+from sb3_symvd.envs.grasping import carry_action, closing_yaw, forget_contacts, grasp_action
 from sb3_symvd.envs.robot import MAX_OPENING
 
 _CUBE = 0.05
@@ -23,10 +17,10 @@ GRASP_LIFT = 0.012
 
 
 class BlockStackingEnv(ManipulationEnv):
-    """Two 5 cm cubes (0.1 kg) at least 0.12 m apart, yaws uniform.
+    """Two 5 cm cubes (0.1 kg) in the central 0.18 m square, at least 0.12 m apart, yaws uniform.
 
-    Success: the gripper has let go of a cube that rests on the other one - touching it, centres within 2.5 cm in
-    the plane, at least 4 cm higher - and has settled (speed below 0.05 m/s).
+    Success (BulletArm's rule): the gripper does not hold a cube that rests on the other one - touching it, centres
+    within 2.5 cm in the plane, at least 4 cm higher - and still does after ``settle_substeps`` more physics steps.
 
     Expert: grasp cube 0 from 10 cm above (jaw aligned with its faces), lift it until its bottom is 5 cm above
     cube 1's top, carry it over cube 1, lower it until it almost touches (3 mm), open, back off upward. Placement is
@@ -37,6 +31,7 @@ class BlockStackingEnv(ManipulationEnv):
     task_name = "block_stacking"
     instruction = "Pick up one block and stack it on top of the other block."
     xy_tolerance = 0.025
+    settle_substeps = 100
 
     def _build_scene(self) -> None:
         self.cubes = (self.add_block(color=(0.9, 0.3, 0.2, 1.0)), self.add_block(color=(0.2, 0.5, 0.9, 1.0)))
@@ -57,12 +52,10 @@ class BlockStackingEnv(ManipulationEnv):
 
     def _is_success(self) -> bool:
         for top, bottom in (self.cubes, self.cubes[::-1]):
-            if (
-                self._stacked(top, bottom)
-                and not self.bodies_touch(self.robot.body, top)
-                and object_speed(self, top) < SETTLED_SPEED
-            ):
-                return True
+            if self._stacked(top, bottom) and not self.is_holding(top):
+                for _ in range(self.settle_substeps):
+                    pb.stepSimulation(physicsClientId=self.client)
+                return self._stacked(top, bottom)
         return False
 
     def _planner_action(self) -> np.ndarray:

@@ -15,14 +15,18 @@ from sb3_symvd.envs.grasping import YAW_TOLERANCE, forget_contacts, reachable_ya
 HOOK_BACK = 0.027
 #: ... and this far below it (metres).
 HOOK_DROP = 0.004
-#: Distance range of the drawer's centre from the workspace centre (metres).
+#: BulletArm's placement: the drawer's centre this far from the workspace centre along the drawer's axis ...
 DISTANCE_RANGE = (0.15, 0.2)
+#: ... and up to this far to either side of it (metres).
+SIDEWAYS_RANGE = (-0.1, 0.1)
 
 
 class DrawerOpeningEnv(ManipulationEnv):
     """A drawer (:func:`sb3_symvd.envs.assets.load_drawer`: fixed 21 x 23 x 11 cm cabinet, 20 x 21 x 8.5 cm tray on a
-    prismatic joint, grip bar 5 cm up on 7 cm posts) 0.15-0.2 m from the workspace centre in a uniform direction,
-    its handle facing the centre (so its yaw is uniform in [0, 2 pi)). Success: the tray is out by more than 0.15 m.
+    prismatic joint, grip bar 5 cm up on 7 cm posts) placed as in BulletArm: for a uniform direction ``u`` its centre
+    is 0.15-0.2 m from the workspace centre along ``u`` plus up to +-0.1 m across it, its handle facing back along
+    ``-u`` (so its yaw is uniform in [0, 2 pi); the handle starts 2.5-10.9 cm from the gripper). Success: the tray is
+    out by more than 0.15 m.
 
     Expert: closed gripper, hand turned so that its thin side faces the bar; go 10 cm above the hook point between
     the bar and the tray front, down, then pull along the drawer's axis.
@@ -40,8 +44,9 @@ class DrawerOpeningEnv(ManipulationEnv):
     def _reset_scene(self, rng: np.random.Generator) -> None:
         forget_contacts(self, [self.drawer])
         direction = rng.uniform(0.0, 2 * math.pi)
-        distance = rng.uniform(*DISTANCE_RANGE)
-        xy = WORKSPACE_CENTRE + distance * np.array([math.cos(direction), math.sin(direction)])
+        along, across = rng.uniform(*DISTANCE_RANGE), rng.uniform(*SIDEWAYS_RANGE)
+        u = np.array([math.cos(direction), math.sin(direction)])
+        xy = WORKSPACE_CENTRE + along * u + across * np.array([-u[1], u[0]])
         self.place_body(self.drawer, [*xy, 0.0], direction + math.pi)  # local +x (the handle) toward the centre
         pb.resetJointState(self.drawer, DRAWER_JOINT, 0.0, 0.0, physicsClientId=self.client)
 

@@ -1,6 +1,5 @@
 """Shared pieces of the pick-and-place tasks (block stacking, block in bowl, object picking; drawer opening uses the
-yaw and scene helpers): reactive top-down grasping and carrying for the experts, and two scene helpers
-(:func:`forget_contacts`, :func:`object_speed`).
+yaw and scene helpers): reactive top-down grasping and carrying for the experts, and :func:`forget_contacts`.
 
 The expert reads the privileged state at every step and decides from it alone (no phase memory), so it is valid
 from any state a learner or an imperfect teacher leaves behind:
@@ -20,11 +19,9 @@ import math
 import numpy as np
 import pybullet as pb
 
-from sb3_symvd.envs.base import YAW_LIMIT, ManipulationEnv, wrap_angle
+from sb3_symvd.envs.base import YAW_RANGE, ManipulationEnv, wrap_angle
 from sb3_symvd.envs.robot import MAX_OPENING
 
-#: An object counts as settled below this speed (m/s).
-SETTLED_SPEED = 0.05
 #: Pre-grasp height above the grasp point (metres).
 PRE_GRASP_HEIGHT = 0.1
 #: The TCP counts as at the grasp point within these planar / vertical distances (metres).
@@ -46,16 +43,12 @@ def forget_contacts(env: ManipulationEnv, bodies: list[int]) -> None:
     pb.performCollisionDetection(physicsClientId=env.client)
 
 
-def object_speed(env: ManipulationEnv, body: int) -> float:
-    """Linear speed of a body's centre of mass (m/s)."""
-    return float(np.linalg.norm(pb.getBaseVelocity(body, physicsClientId=env.client)[0]))
-
-
 def reachable_yaw(target: float, current: float, period: float) -> float:
-    """The yaw equivalent to ``target`` modulo ``period`` that lies within the gripper's yaw limit and is closest to
+    """The yaw equivalent to ``target`` modulo ``period`` that lies in the hand's ``YAW_RANGE`` and is closest to
     ``current`` (``ManipulationEnv.move_action`` turns the shortest way only modulo its ``yaw_period``)."""
     base = current + wrap_angle(target - current, period)
-    candidates = [base + k * period for k in range(-4, 5) if abs(base + k * period) <= YAW_LIMIT]
+    lo, hi = YAW_RANGE
+    candidates = [base + k * period for k in range(-4, 5) if lo <= base + k * period <= hi]
     return min(candidates, key=lambda yaw: abs(yaw - current))
 
 

@@ -14,17 +14,19 @@ from sb3_symvd.envs.grasping import closing_yaw, forget_contacts, grasp_action
 
 class ObjectPickingEnv(ManipulationEnv):
     """One object drawn uniformly from :data:`sb3_symvd.envs.assets.PICKING_OBJECTS` (box, cylinder, capsule,
-    sphere, L, T, dumbbell), placed uniformly in the workspace square with a uniform yaw; the others are parked.
+    sphere, L, T, dumbbell; 3-13 cm, 0.1 kg), placed uniformly in the central 0.228 m square with a uniform yaw; the
+    others are parked.
 
-    Success: the gripper holds the object (both fingers touch it with near-horizontal contact normals) and its centre
-    of mass is more than 0.1 m above the floor.
+    Success (BulletArm's): the gripper holds the object (:meth:`ManipulationEnv.is_holding`) and the TCP is more
+    than 0.08 m above the floor.
 
     Expert: open, jaw across the object's narrow side at its grasp point, from 10 cm above; down, close, lift.
     """
 
     task_name = "object_picking"
     instruction = "Pick up the object."
-    lift_height = 0.1
+    lift_height = 0.08
+    edge_padding = 0.036
 
     def _build_scene(self) -> None:
         self.items = [
@@ -52,7 +54,7 @@ class ObjectPickingEnv(ManipulationEnv):
         return self.items[self.item_index]
 
     def _is_success(self) -> bool:
-        return self.is_holding(self.item) and self.body_position(self.item)[2] > self.lift_height
+        return self.is_holding(self.item) and self.gripper_position[2] > self.lift_height
 
     def _planner_action(self) -> np.ndarray:
         if self.is_holding(self.item):

@@ -6,8 +6,8 @@ its yaw ``theta`` is the angle of the hand's x axis from world +x, and the finge
 equivalent modulo pi.
 
 Control: the target pose is solved with pybullet's damped IK (null space pulled toward a rest posture) and the
-seven arm joints follow it with position motors, their targets ramped linearly in joint space over the physics
-sub-steps of one action (a near-straight Cartesian path for moves of a few centimetres). The fingers are
+seven arm joints follow it with position motors, their targets ramped in joint space over the physics sub-steps of
+one action (a near-straight Cartesian path for moves of a few centimetres). The fingers are
 force-limited position motors; grasps hold by contact friction (no grasp constraint).
 """
 
@@ -31,6 +31,9 @@ BASE_POSITION = (-0.05, 0.0, 0.0)
 MAX_OPENING = 0.08
 _REST = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, math.pi / 4)
 _DOWN_ROLL = math.pi
+#: Iterations of the final IK solve: enough to land within ~0.2 mm of the target anywhere in the workspace (30
+#: leave up to 2 mm near its edges, which differ between a scene and its quarter turn).
+_IK_ITERATIONS = 100
 
 
 class PandaRobot:
@@ -120,7 +123,7 @@ class PandaRobot:
             TCP_LINK,
             list(position),
             orientation,
-            maxNumIterations=30,
+            maxNumIterations=_IK_ITERATIONS,
             residualThreshold=1e-6,
             physicsClientId=self._kin_client,
         )
@@ -147,7 +150,8 @@ class PandaRobot:
 
     # ---------------------------------------------------------------------------------------------- control
     def teleport(self, position: np.ndarray, yaw: float, opening: float) -> None:
-        """Put the gripper at a pose instantly (resets; zero joint velocities), solving IK from the rest posture."""
+        """Put the gripper at a pose instantly (resets; zero arm and finger velocities), solving IK from the rest
+        posture."""
         q = self.inverse_kinematics(position, yaw, seed=np.array(_REST))
         for _ in range(2):  # refine from the previous solution: precise and independent of the history
             q = self.inverse_kinematics(position, yaw, seed=q)
@@ -175,6 +179,11 @@ class PandaRobot:
         """Start and goal joint targets for moving the TCP to ``position``/``yaw``."""
         return self._arm_targets.copy(), self.inverse_kinematics(position, yaw)
 
+    @property
+    def arm_targets(self) -> np.ndarray:
+        """The arm motors' current joint targets ``(7,)``."""
+        return self._arm_targets.copy()
+
     def drive_arm(self, joint_targets: np.ndarray) -> None:
         """Set the arm motors' targets (used per physics sub-step while ramping)."""
         self._arm_targets = np.asarray(joint_targets, dtype=np.float64)
@@ -200,14 +209,27 @@ class PandaRobot:
         )
         return list(left), list(right)
 
-    def is_holding(self, body: int, max_normal_z: float = 0.5) -> bool:
-        """Both fingers touch ``body`` with nearly horizontal contact normals (the reference's holding test)."""
+    def contact_forces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The contacts of other bodies with the arm and hand: their points on the robot ``(n, 3)``, and the normal
+        and the friction forces they exert on it ``(n, 3)`` each (N)."""
+        points = pb.getContactPoints(bodyA=self.body, physicsClientId=self.client)
+        if not points:
+            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+        positions = np.array([point[5] for point in points]).reshape(-1, 3)
+        # the contact normal on B points from B toward A, the robot
+        normal = np.array([point[9] * np.asarray(point[7]) for point in points]).reshape(-1, 3)
+        friction = np.array(
+            [point[10] * np.asarray(point[11]) + point[12] * np.asarray(point[13]) for point in points]
+        ).reshape(-1, 3)
+        return positions, normal, friction
+
+    def is_holding(self, body: int, max_normal_z: float = 0.3) -> bool:
+        """``body`` is gripped: each finger pad pushes on it with a nearly horizontal contact normal (BulletArm's
+        ``|n_z| < 0.3``), the two from opposite sides, so the object lies between the pads."""
         left, right = self.finger_contacts(body)
-
-        def horizontal(points: list) -> bool:
-            return any(abs(pt[7][2]) < max_normal_z for pt in points)
-
-        return horizontal(left) and horizontal(right)
+        left_normals = [np.asarray(pt[7]) for pt in left if abs(pt[7][2]) < max_normal_z]
+        right_normals = [np.asarray(pt[7]) for pt in right if abs(pt[7][2]) < max_normal_z]
+        return any(float(a @ b) < 0.0 for a in left_normals for b in right_normals)
 
 
 def _kinematic_urdf(path: str) -> str:
