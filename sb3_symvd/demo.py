@@ -2,16 +2,20 @@
 
 Trains the SymVD student (``EquiCnnPolicy``, symmetric distillation, PD lambda) on block reaching with the CPU preset
 of :mod:`sb3_symvd.experiments.configs`, distilling an imperfect, symmetry-breaking planner teacher (average reward
-~0.4); prints every evaluation (reward, lambda) and writes the learning curve, with the teacher's measured reward as a
-dashed line, to ``<out>/learning_curve.png``. The same run is one cell of
+~0.6 on block reaching); prints every evaluation (reward, lambda) and writes the learning curve, with the teacher's
+measured reward as a dashed line and lambda in a panel underneath, to ``<out>/learning_curve.png``. lambda follows the
+PD controller's defaults: it stays at 1 while the student is below ``R_target = 1.05 * teacher`` and decays once the
+student's training episodes beat it. The same run is one cell of
 ``python -m sb3_symvd.experiments run --configs symvd``.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 from pathlib import Path
 
+from sb3_symvd import SymVDSAC
 from sb3_symvd.experiments.configs import TASKS, get_preset
 from sb3_symvd.experiments.plan import collect, plan_runs
 from sb3_symvd.experiments.plotting import plot_curves
@@ -24,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--config", default="symvd", help="a configuration of sb3_symvd.experiments.configs")
     parser.add_argument("--steps", type=int, default=1000, help="student env steps")
     parser.add_argument("--demo-episodes", type=int, default=100, help="teacher episodes pre-filled (paper: 100)")
-    parser.add_argument("--eval-freq", type=int, default=250, help="env steps between evaluations")
+    parser.add_argument("--eval-freq", type=int, default=100, help="env steps between evaluations")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="runs/demo", help="output folder")
     return parser
@@ -44,7 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"Training {args.config} on {args.task} for {args.steps} steps (CPU preset, {spec.run_dir}) ...", flush=True)
     summary = run_one(spec)
     frame = collect([spec])
-    print(f"teacher average reward over {args.demo_episodes} demonstration episodes: {summary['teacher_reward']:.3f}")
+    teacher = summary["teacher_reward"]
+    alpha = inspect.signature(SymVDSAC).parameters["target_alpha"].default  # the runs leave it at its default
+    print(f"teacher average reward over {args.demo_episodes} demonstration episodes: {teacher:.3f}")
+    print(f"R_target = {alpha} * teacher = {alpha * teacher:.3f}")
     print(f"{'step':>6}  {'eval reward':>11}  {'lambda':>7}  {'train s':>8}")
     for row in frame.to_dict("records"):
         print(f"{row['step']:>6}  {row['eval_reward']:>11.3f}  {row['lambda']:>7.3f}  {row['wall_clock']:>8.1f}")

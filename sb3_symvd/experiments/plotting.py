@@ -1,7 +1,7 @@
 """Figures and tables like the paper's, from the tidy CSV of a sweep (:data:`RESULT_COLUMNS`).
 
 * :func:`plot_curves`: evaluation reward vs env steps, mean ± standard error over seeds, the teacher's average reward
-  as a dashed line, one panel per task.
+  as a dashed line, one panel per task; under each, the distillation weight lambda of the distilling configurations.
 * :func:`plot_aggregate`: IQM over all tasks and seeds vs steps, with a 95% stratified bootstrap band.
 * :func:`results_table`: final reward per configuration and task (mean ± s.e.), the teacher, and the IQM.
 """
@@ -46,10 +46,22 @@ def _ordered(values) -> list[str]:
     return known + sorted(set(values) - set(known))
 
 
-def curve_summary(frame: pd.DataFrame) -> pd.DataFrame:
-    """Per config, task, step: mean and standard error of ``eval_reward`` over seeds, and the number of seeds."""
-    grouped = frame.groupby(["config", "task", "step"])["eval_reward"]
+def curve_summary(frame: pd.DataFrame, column: str = "eval_reward") -> pd.DataFrame:
+    """Per config, task, step: mean and standard error of ``column`` over seeds, and the number of seeds (rows with
+    a NaN ``column``, e.g. the lambda of a student without distillation, are left out)."""
+    grouped = frame.dropna(subset=[column]).groupby(["config", "task", "step"])[column]
     return grouped.agg(mean="mean", se=standard_error, n="count").reset_index()
+
+
+def _plot_mean_se(ax, summary: pd.DataFrame, task: str) -> None:
+    """One line (mean) with a band (± s.e.) per configuration of ``summary`` on ``task``."""
+    for config in _ordered(summary["config"]):
+        part = summary[(summary.task == task) & (summary.config == config)].sort_values("step")
+        if part.empty:
+            continue
+        color = COLORS.get(config)
+        ax.plot(part["step"], part["mean"], color=color, label=f"{label(config)} (n={int(part['n'].max())})")
+        ax.fill_between(part["step"], part["mean"] - part["se"], part["mean"] + part["se"], color=color, alpha=0.2)
 
 
 def teacher_rewards(frame: pd.DataFrame) -> dict[str, float]:
@@ -61,27 +73,39 @@ def teacher_rewards(frame: pd.DataFrame) -> dict[str, float]:
 
 
 def plot_curves(frame: pd.DataFrame, path: str | Path, title: str | None = None) -> Path:
-    """One panel per task: mean ± s.e. over seeds per configuration, teacher reward dashed. Writes a PNG."""
+    """One column per task: evaluation reward (mean ± s.e. over seeds per configuration, teacher reward dashed)
+    and, under it when the frame has a ``lambda`` column with values, the distillation weight at each evaluation
+    (mean ± s.e.). Writes a PNG."""
     summary = curve_summary(frame)
+    lambdas = curve_summary(frame, "lambda") if "lambda" in frame.columns else pd.DataFrame()
     teachers = teacher_rewards(frame)
     tasks = sorted(summary["task"].unique())
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False)
+    n_rows = 1 if lambdas.empty else 2
+    fig, axes = plt.subplots(
+        n_rows,
+        len(tasks),
+        figsize=(4.2 * len(tasks), 3.4 + 1.8 * (n_rows - 1)),
+        squeeze=False,
+        sharex="col",
+        gridspec_kw={"height_ratios": [2, 1][:n_rows]},
+    )
     for ax, task in zip(axes[0], tasks):
-        for config in _ordered(summary["config"]):
-            part = summary[(summary.task == task) & (summary.config == config)].sort_values("step")
-            if part.empty:
-                continue
-            color = COLORS.get(config)
-            n_seeds = int(part["n"].max())
-            ax.plot(part["step"], part["mean"], color=color, label=f"{label(config)} (n={n_seeds})")
-            ax.fill_between(part["step"], part["mean"] - part["se"], part["mean"] + part["se"], color=color, alpha=0.2)
+        _plot_mean_se(ax, summary, task)
         if task in teachers and not math.isnan(teachers[task]):
             ax.axhline(teachers[task], color="black", linestyle="--", linewidth=1, label="teacher")
         ax.set_title(task.replace("_", " "))
-        ax.set_xlabel("env steps")
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("evaluation reward")
+    if not lambdas.empty:
+        top = max(1.0, float(lambdas["mean"].max()))
+        for ax, task in zip(axes[1], tasks):
+            _plot_mean_se(ax, lambdas, task)
+            ax.set_ylim(-0.05 * top, 1.05 * top)
+            ax.grid(alpha=0.3)
+        axes[1][0].set_ylabel("lambda")
+    for ax in axes[-1]:
+        ax.set_xlabel("env steps")
     handles, labels = axes[0][-1].get_legend_handles_labels()
     for ax in axes[0][:-1]:
         for handle, text in zip(*ax.get_legend_handles_labels()):
