@@ -49,7 +49,7 @@ DEFAULT_KD = 1.0
 DEFAULT_LAMBDA_MAX = 1.0
 DEFAULT_EMA_FACTOR = 0.25
 #: Finished training episodes per measurement of ``update="episode"``.
-DEFAULT_LAMBDA_WINDOW = 5
+DEFAULT_LAMBDA_WINDOW = 3
 
 
 @dataclass

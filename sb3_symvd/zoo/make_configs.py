@@ -21,19 +21,27 @@ from typing import Any
 import yaml
 
 from sb3_symvd.experiments.configs import CONFIGURATIONS, TASKS, Preset, get_preset
+from sb3_symvd.symvd_sac.lambda_controller import (
+    DEFAULT_EMA_FACTOR,
+    DEFAULT_KD,
+    DEFAULT_KP,
+    DEFAULT_LAMBDA_MAX,
+    DEFAULT_LAMBDA_WINDOW,
+)
 from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS
 from sb3_symvd.zoo.config_files import PRESET_FOLDERS, shipped_configs
 from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS
 
-#: The paper's distillation settings (lambda_0 = 1, R_target = 1.05 R_teacher) and the reference controller's gains
-#: and EMA factor (DESIGN.md §3), spelled out in every distilling configuration.
+#: The paper's distillation settings (lambda_0 = 1, R_target = 1.05 R_teacher) and the PD controller's defaults (gains
+#: per measurement, chosen by the Optuna study in results/optuna/), spelled out in every distilling configuration.
 PAPER_DISTILL_KWARGS: dict[str, Any] = {
     "lambda_init": 1.0,
-    "lambda_max": 1.0,
+    "lambda_max": DEFAULT_LAMBDA_MAX,
     "target_alpha": 1.05,
-    "kp": 3.0e-5,
-    "kd": 1.0e-4,
-    "ema_factor": 0.05,
+    "kp": DEFAULT_KP,
+    "kd": DEFAULT_KD,
+    "ema_factor": DEFAULT_EMA_FACTOR,
+    "lambda_window": DEFAULT_LAMBDA_WINDOW,
 }
 
 #: How the header of rl-zoo3's plain ``sac`` file tells it apart from ``nodistill_sac``.

@@ -14,7 +14,7 @@ symvd/BlockInBowl-v0:
   n_timesteps: 20000
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: reference, n_hidden: 64}
     net_arch:
       pi: []
@@ -35,7 +35,7 @@ symvd/BlockPulling-v0:
   n_timesteps: 20000
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: reference, n_hidden: 64}
     net_arch:
       pi: []
@@ -56,7 +56,7 @@ symvd/BlockPushing-v0:
   n_timesteps: 20000
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: reference, n_hidden: 64}
     net_arch:
       pi: []
@@ -77,7 +77,7 @@ symvd/BlockReaching-v0:
   n_timesteps: 20000
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: reference, n_hidden: 64}
     net_arch:
       pi: []
@@ -98,7 +98,7 @@ symvd/BlockStacking-v0:
   n_timesteps: 20000
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: reference, n_hidden: 64}
     net_arch:
       pi: []
@@ -119,7 +119,7 @@ symvd/DrawerOpening-v0:
   n_timesteps: 20000
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: reference, n_hidden: 64}
     net_arch:
       pi: []
@@ -140,7 +140,7 @@ symvd/ObjectPicking-v0:
   n_timesteps: 20000
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: reference, n_hidden: 64}
     net_arch:
       pi: []

@@ -5,16 +5,17 @@ symvd/BlockInBowl-v0:
   batch_size: 64
   buffer_size: 100000
   distill: symmetric
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 100
@@ -31,16 +32,17 @@ symvd/BlockPulling-v0:
   batch_size: 64
   buffer_size: 100000
   distill: symmetric
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 100
@@ -61,16 +63,17 @@ symvd/BlockPushing-v0:
   batch_size: 64
   buffer_size: 100000
   distill: symmetric
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 100
@@ -87,16 +90,17 @@ symvd/BlockReaching-v0:
   batch_size: 64
   buffer_size: 100000
   distill: symmetric
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 100
@@ -117,16 +121,17 @@ symvd/BlockStacking-v0:
   batch_size: 64
   buffer_size: 100000
   distill: symmetric
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 100
@@ -143,16 +148,17 @@ symvd/DrawerOpening-v0:
   batch_size: 64
   buffer_size: 100000
   distill: symmetric
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 100
@@ -169,16 +175,17 @@ symvd/ObjectPicking-v0:
   batch_size: 64
   buffer_size: 100000
   distill: symmetric
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 100

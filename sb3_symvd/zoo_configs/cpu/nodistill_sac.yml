@@ -5,16 +5,17 @@ symvd/BlockInBowl-v0:
   batch_size: 64
   buffer_size: 20000
   distill: none
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 25
@@ -22,7 +23,7 @@ symvd/BlockInBowl-v0:
   n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
@@ -36,16 +37,17 @@ symvd/BlockPulling-v0:
   batch_size: 64
   buffer_size: 20000
   distill: none
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 25
@@ -53,7 +55,7 @@ symvd/BlockPulling-v0:
   n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
@@ -71,16 +73,17 @@ symvd/BlockPushing-v0:
   batch_size: 64
   buffer_size: 20000
   distill: none
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 25
@@ -88,7 +91,7 @@ symvd/BlockPushing-v0:
   n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
@@ -102,16 +105,17 @@ symvd/BlockReaching-v0:
   batch_size: 64
   buffer_size: 20000
   distill: none
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 25
@@ -119,7 +123,7 @@ symvd/BlockReaching-v0:
   n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
@@ -137,16 +141,17 @@ symvd/BlockStacking-v0:
   batch_size: 64
   buffer_size: 20000
   distill: none
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 25
@@ -154,7 +159,7 @@ symvd/BlockStacking-v0:
   n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
@@ -168,16 +173,17 @@ symvd/DrawerOpening-v0:
   batch_size: 64
   buffer_size: 20000
   distill: none
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 25
@@ -185,7 +191,7 @@ symvd/DrawerOpening-v0:
   n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
@@ -199,16 +205,17 @@ symvd/ObjectPicking-v0:
   batch_size: 64
   buffer_size: 20000
   distill: none
-  ema_factor: 0.05
+  ema_factor: 0.25
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 0.0001
-  kp: 3.0e-05
+  kd: 1.0
+  kp: 0.5
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
+  lambda_window: 3
   learning_rate: 0.001
   learning_starts: 0
   n_demo_episodes: 25
@@ -216,7 +223,7 @@ symvd/ObjectPicking-v0:
   n_timesteps: 300
   policy: CnnPolicy
   policy_kwargs:
-    features_extractor_class: sb3_symvd.experiments.networks.PlainCnnExtractor
+    features_extractor_class: sb3_symvd.common.torch_layers.PlainCnnExtractor
     features_extractor_kwargs: {encoder: strided, n_hidden: 32}
     net_arch:
       pi: []
