@@ -24,8 +24,9 @@ Regular feature fields (equivariant networks)
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
@@ -58,10 +59,40 @@ class ActionLayout:
     def dim(self) -> int:
         return len(self.names)
 
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able form (teacher specs, dataset metadata); :meth:`from_dict` reads it back."""
+        return {"names": list(self.names), "planar": list(self.planar), "yaw": self.yaw}
+
+    @classmethod
+    def from_dict(cls, layout: ActionLayout | Mapping[str, Any]) -> ActionLayout:
+        """``layout`` itself, or the layout of a :meth:`to_dict` mapping."""
+        if isinstance(layout, ActionLayout):
+            return layout
+        return cls(names=tuple(layout["names"]), planar=tuple(layout["planar"]), yaw=layout.get("yaw"))
+
+    def index(self, name: str) -> int:
+        """The index of component ``name`` (e.g. ``"p"`` or ``"dz"``)."""
+        if name not in self.names:
+            raise ValueError(f"ActionLayout {self.names} has no component {name!r}")
+        return self.names.index(name)
+
 
 #: The BulletArm action layout ``[p, dx, dy, dz, dtheta]`` used by every environment of this package.
 BULLETARM_LAYOUT = ActionLayout()
-GRIPPER, DX, DY, DZ, DTHETA = range(5)
+#: The indices of :data:`BULLETARM_LAYOUT`'s components, for code written for that layout only (tests, examples);
+#: code that can meet another layout reads it from the env or policy (:func:`action_layout_of`).
+GRIPPER, DX, DY, DZ, DTHETA = (BULLETARM_LAYOUT.index(name) for name in BULLETARM_LAYOUT.names)
+
+
+def action_layout_of(env: Any) -> ActionLayout:
+    """The ``action_layout`` that ``env`` declares, else :data:`BULLETARM_LAYOUT`.
+
+    ``env``: a gymnasium env (wrapped or not) or an SB3 ``VecEnv`` (asked about its first sub-env); the package's
+    envs declare it as the class attribute ``ManipulationEnv.action_layout``.
+    """
+    if hasattr(env, "env_method"):  # a VecEnv: get_attr reaches through each sub-env's wrappers
+        return env.get_attr("action_layout", indices=[0])[0] if env.has_attr("action_layout") else BULLETARM_LAYOUT
+    return getattr(getattr(env, "unwrapped", env), "action_layout", BULLETARM_LAYOUT)
 
 
 class GroupElement(NamedTuple):

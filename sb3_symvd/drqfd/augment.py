@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch as th
 import torch.nn.functional as F
 
-from sb3_symvd.symmetry import GroupElement, SymmetryGroup
+from sb3_symvd.symmetry import BULLETARM_LAYOUT, ActionLayout, GroupElement, SymmetryGroup
 
 
 def random_shift(images: th.Tensor, pad: int = 4) -> th.Tensor:
@@ -26,15 +26,20 @@ def random_shift(images: th.Tensor, pad: int = 4) -> th.Tensor:
 
 
 def random_rotation(
-    images: tuple[th.Tensor, ...], actions: tuple[th.Tensor, ...], n_angles: int = 16
+    images: tuple[th.Tensor, ...],
+    actions: tuple[th.Tensor, ...],
+    n_angles: int = 16,
+    layout: ActionLayout = BULLETARM_LAYOUT,
 ) -> tuple[tuple[th.Tensor, ...], tuple[th.Tensor, ...]]:
     """Rotate each sample's images and actions by the same random angle from ``{2 pi k / n_angles}``.
 
     :param images: tensors ``(B, C, H, W)`` (e.g. obs and next obs) turned with the symmetry module's ``L_g``
         (bilinear, zero padding, off the multiples of 90 degrees).
-    :param actions: tensors ``(B, 5)`` in [-1, 1] turned with ``R_g`` (their ``(dx, dy)``) and clipped back to the box.
+    :param actions: tensors ``(B, layout.dim)`` in [-1, 1] turned with ``R_g`` (their planar pair) and clipped back
+        to the box.
+    :param layout: the action layout (the env's ``action_layout``).
     """
-    group = SymmetryGroup(n_angles)
+    group = SymmetryGroup(n_angles, layout=layout)
     batch = images[0].shape[0]
     index = th.randint(0, n_angles, (batch,), device=images[0].device)
     out_images = [x.clone() for x in images]

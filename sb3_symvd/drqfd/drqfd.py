@@ -14,6 +14,7 @@ from sb3_symvd.common.distillation import DistilledSAC
 from sb3_symvd.common.teaching import TeacherArg, TeachingMixin, image_buffer_defaults
 from sb3_symvd.drqfd.augment import random_rotation, random_shift
 from sb3_symvd.drqfd.policies import DrQCnnPolicy
+from sb3_symvd.symmetry import action_layout_of
 
 
 class DrQfD(TeachingMixin, DistilledSAC):
@@ -64,7 +65,10 @@ class DrQfD(TeachingMixin, DistilledSAC):
         obs, next_obs = data.observations, data.next_observations
         actions, labels = data.actions, data.teacher_actions
         if self.so2_augmentation:
-            (obs, next_obs), (actions, labels) = random_rotation((obs, next_obs), (actions, labels), self.so2_angles)
+            layout = action_layout_of(self.env)
+            (obs, next_obs), (actions, labels) = random_rotation(
+                (obs, next_obs), (actions, labels), self.so2_angles, layout
+            )
         return data._replace(
             observations=random_shift(obs, self.image_pad),
             next_observations=random_shift(next_obs, self.image_pad),

@@ -22,7 +22,7 @@ so two teachers that differ only in a parameter are coupled (common random numbe
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,7 +30,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 from tqdm.auto import tqdm
 
-from sb3_symvd.symmetry import DX, DY
+from sb3_symvd.symmetry import ActionLayout, action_layout_of
 from sb3_symvd.teachers.base import PlannerTeacher, Teacher
 from sb3_symvd.teachers.evaluation import EvaluationResult, evaluate_teacher
 
@@ -49,6 +49,8 @@ class ImperfectTeacher(Teacher):
     :param bias_mode: ``"world"`` or ``"orientation"``.
     :param bias_direction: for ``"orientation"``: the move direction (radians from world +x) of largest error.
     :param seed: seed of the teacher's random numbers.
+    :param layout: where the planar ``(dx, dy)`` components are (an ``ActionLayout`` or its ``to_dict()``);
+        ``None``: the env's ``action_layout`` (:func:`~sb3_symvd.symmetry.action_layout_of`).
     """
 
     def __init__(
@@ -61,6 +63,7 @@ class ImperfectTeacher(Teacher):
         bias_mode: str = "world",
         bias_direction: float = 0.0,
         seed: int = 0,
+        layout: ActionLayout | Mapping[str, Any] | None = None,
     ):
         if not 0.0 <= epsilon <= 1.0:
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
@@ -74,6 +77,7 @@ class ImperfectTeacher(Teacher):
         self.base = base if base is not None else PlannerTeacher()
         self.epsilon, self.noise_std, self.bias_scale = float(epsilon), float(noise_std), float(bias_scale)
         self.bias_mode, self.bias_direction, self.seed = bias_mode, float(bias_direction), int(seed)
+        self.layout = None if layout is None else ActionLayout.from_dict(layout)
         self.name = f"imperfect_{self.base.name}"
         self._episodes: np.ndarray = np.zeros(0, dtype=np.int64)
         self._rngs: list[np.random.Generator] = []
@@ -114,8 +118,15 @@ class ImperfectTeacher(Teacher):
             if uniform < self.epsilon:
                 actions[i] = random_action
             actions[i] += self.noise_std * noise
-        planar = actions[:, [DX, DY]]
-        actions[:, [DX, DY]] = planar + self.planar_bias(planar)
+        layout = self.layout or action_layout_of(env)
+        if layout.dim != actions.shape[1]:
+            raise ValueError(
+                f"ImperfectTeacher: action layout {layout.names} does not fit the env's {actions.shape[1]}-d actions; "
+                "pass layout=ActionLayout(...)"
+            )
+        planar_indices = list(layout.planar)
+        planar = actions[:, planar_indices]
+        actions[:, planar_indices] = planar + self.planar_bias(planar)
         return np.clip(actions, low, high).astype(np.float32)
 
     def spec(self) -> dict[str, Any]:
@@ -129,6 +140,7 @@ class ImperfectTeacher(Teacher):
             "bias_mode": self.bias_mode,
             "bias_direction": self.bias_direction,
             "seed": self.seed,
+            **({} if self.layout is None else {"layout": self.layout.to_dict()}),
         }
 
 
