@@ -5,6 +5,14 @@ World and image frames
     (the BulletArm / equi_rl convention). A rotation by ``+theta`` is counter-clockwise seen from
     above (+z), i.e. it maps world +x onto world +y.
 
+Actions
+    :class:`ActionLayout` says which component is which. :data:`BULLETARM_LAYOUT`, the layout of every env of this
+    package, is ``[p, dx, dy, dz, dtheta]`` in [-1, 1]: ``p`` the gripper command (1 open, -1 closed), ``(dx, dy)``
+    the planar translation in the world frame, ``dz`` the vertical one, ``dtheta`` a yaw step about +z (positive
+    is counter-clockwise seen from above, like the rotations here). Under ``C4`` only ``(dx, dy)`` changes: the
+    invariant mask is ``[1, 0, 0, 1, 1]``. Code never hard-codes these indices: it reads the layout of the env
+    (``action_layout``, :func:`action_layout_of`) or of the policy (``policy.action_layout``).
+
 Group actions for an element ``g`` (rotation index ``r``, optional reflection bit ``s``)
     * ``L_g`` on an image: reflect across the world x axis when ``s = 1`` (flip the columns), then rotate
       by ``r * 360/k`` degrees about the image centre. For multiples of 90 degrees this is exactly
