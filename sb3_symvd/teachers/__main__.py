@@ -263,20 +263,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class BadInput(ValueError):
+    """A bad command line or teacher spec, found before any work (exit status 2)."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run one sub-command; returns the exit status (see the README: 0 done, 1 the job failed, 2 bad input)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        if getattr(args, "teacher", None) is not None:
-            parse_teacher_spec(args.teacher)  # fail on a bad spec before any work
-    except ValueError as error:
-        parser.exit(2, f"{parser.prog} {args.command}: error: {error}\n")
-    try:
-        return args.func(args)
-    except (ValueError, FileNotFoundError) as error:  # found by the job itself: it failed
-        parser.exit(1, f"{parser.prog} {args.command}: failed: {error}\n")
+    """Run one sub-command; returns 0 (done) or 1 (the job ran and failed). Raises :class:`BadInput` for a bad
+    teacher spec before any work, and the job's own errors."""
+    args = build_parser().parse_args(argv)
+    if getattr(args, "teacher", None) is not None:
+        try:
+            parse_teacher_spec(args.teacher)
+        except ValueError as error:
+            raise BadInput(str(error)) from None
+    return args.func(args)
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    command = f"python -m sb3_symvd.teachers {sys.argv[1] if len(sys.argv) > 1 else ''}".rstrip()
+    try:
+        sys.exit(main(sys.argv[1:]))
+    except BadInput as error:
+        print(f"{command}: error: {error}", file=sys.stderr)
+        sys.exit(2)
+    except (ValueError, FileNotFoundError) as error:  # found by the job itself: it failed
+        print(f"{command}: failed: {error}", file=sys.stderr)
+        sys.exit(1)
