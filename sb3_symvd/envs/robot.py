@@ -209,12 +209,12 @@ class PandaRobot:
         )
         return list(left), list(right)
 
-    def contact_forces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def contact_forces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The contacts of other bodies with the arm and hand: their points on the robot ``(n, 3)``, and the normal
-        and the friction forces they exert on it ``(n, 3)`` each (N)."""
+        and the friction forces they exert on it ``(n, 3)`` each (N); ``None`` without contacts."""
         points = pb.getContactPoints(bodyA=self.body, physicsClientId=self.client)
         if not points:
-            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+            return None
         positions = np.array([point[5] for point in points]).reshape(-1, 3)
         # the contact normal on B points from B toward A, the robot
         normal = np.array([point[9] * np.asarray(point[7]) for point in points]).reshape(-1, 3)
