@@ -315,6 +315,11 @@ def test_cnn_policy_takes_float_heightmaps():
     assert CnnPolicy(uint8, spaces.Box(-1, 1, (5,)), lambda _: 1e-3).normalize_images is True
     with pytest.raises(AssertionError, match="normalize_images=False"):
         CnnPolicy(env.observation_space, spaces.Box(-1, 1, (5,)), lambda _: 1e-3, normalize_images=True)
+    small = spaces.Box(0.0, 1.0, (2, 32, 32), np.float32)
+    with pytest.raises(ValueError, match="at least 36 pixels a side.*PlainCnnExtractor"):
+        CnnPolicy(small, spaces.Box(-1, 1, (5,)), lambda _: 1e-3)
+    plain = CnnPolicy(small, spaces.Box(-1, 1, (5,)), lambda _: 1e-3, features_extractor_class=PlainCnnExtractor)
+    assert plain.actor.features_dim == 4 * 64
 
 
 @pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")

@@ -24,7 +24,7 @@ from gymnasium import spaces
 from stable_baselines3.common.distributions import StateDependentNoiseDistribution
 from stable_baselines3.common.policies import BaseModel, ContinuousCritic
 from stable_baselines3.common.preprocessing import is_image_space
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.sac import policies as sac_policies
 from stable_baselines3.sac.policies import Actor, SACPolicy
@@ -72,6 +72,10 @@ CPU_PRESET_POLICY_KWARGS: dict[str, dict[str, Any]] = {
 }
 
 
+#: The smallest image side SB3's NatureCNN accepts (8x8/4, 4x4/2, 3x3/1 convolutions).
+NATURE_CNN_MIN_SIDE = 36
+
+
 class CnnPolicy(sac_policies.CnnPolicy):
     """SB3's SAC ``CnnPolicy`` (``NatureCNN``), which also takes float images such as this package's heightmaps.
 
@@ -79,6 +83,8 @@ class CnnPolicy(sac_policies.CnnPolicy):
     (``is_image_space``: uint8 in [0, 255], which SB3 normalises), otherwise use the observations as they are
     (``normalize_images=False``, for which SB3 lets ``NatureCNN`` take any ``(C, H, W)`` Box). SB3's own default
     (``True``) makes ``NatureCNN`` assert on float images. An explicit ``True`` / ``False`` is SB3's behaviour.
+    Images smaller than NatureCNN's 36x36 raise a ``ValueError`` that names the alternatives (SB3: a torch error
+    deep in the first forward pass).
 
     Why this and not the plain twin of ``EquiCnnPolicy``: a drop-in SAC must keep what ``"CnnPolicy"`` means to SB3
     users (``NatureCNN``, any side >= 36, ``features_extractor_kwargs=dict(features_dim=...)``, non-square images);
@@ -96,6 +102,14 @@ class CnnPolicy(sac_policies.CnnPolicy):
         normalize_images: bool | None = None,
         **kwargs: Any,
     ):
+        shape = observation_space.shape or ()
+        nature = issubclass(kwargs.get("features_extractor_class", NatureCNN), NatureCNN)
+        if nature and len(shape) == 3 and min(shape[1:]) < NATURE_CNN_MIN_SIDE:
+            raise ValueError(
+                f"CnnPolicy's NatureCNN needs (C, H, W) images of at least {NATURE_CNN_MIN_SIDE} pixels a side, got "
+                f"{shape}: use a larger obs_size, or policy_kwargs=dict(features_extractor_class=PlainCnnExtractor) "
+                "(sb3_symvd.common.torch_layers; square sides 16, 32, 64, ...), or 'EquiCnnPolicy'"
+            )
         if normalize_images is None:
             normalize_images = is_image_space(observation_space)
         super().__init__(
