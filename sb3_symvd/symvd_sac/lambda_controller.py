@@ -42,12 +42,12 @@ LAMBDA_SCHEDULES = ("pd", "constant")
 LAMBDA_UPDATES = ("episode", "eval")
 #: Version of :meth:`PDLambdaController.state_dict` (2: gains per measurement, relative to lambda_max).
 STATE_VERSION = 2
-#: Default controller settings (SymVDSAC, the zoo and the presets read them from here). Chosen by the Optuna study
-#: in results/optuna/ (see README, "Adaptive lambda").
-DEFAULT_KP = 0.5
-DEFAULT_KD = 1.0
+#: Default controller settings (SymVDSAC, the zoo and the presets read them from here): the best paired trial of the
+#: Optuna study in results/optuna/ (summary.md, trial 3: kp 0.392, kd 3.15, lambda_max 1.0002, ema 0.172), rounded.
+DEFAULT_KP = 0.39
+DEFAULT_KD = 3.2
 DEFAULT_LAMBDA_MAX = 1.0
-DEFAULT_EMA_FACTOR = 0.25
+DEFAULT_EMA_FACTOR = 0.17
 #: Finished training episodes per measurement of ``update="episode"``.
 DEFAULT_LAMBDA_WINDOW = 3
 

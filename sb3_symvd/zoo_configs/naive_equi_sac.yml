@@ -5,13 +5,13 @@ symvd/BlockInBowl-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
@@ -32,13 +32,13 @@ symvd/BlockPulling-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
@@ -63,13 +63,13 @@ symvd/BlockPushing-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
@@ -90,13 +90,13 @@ symvd/BlockReaching-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
@@ -121,13 +121,13 @@ symvd/BlockStacking-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
@@ -148,13 +148,13 @@ symvd/DrawerOpening-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd
@@ -175,13 +175,13 @@ symvd/ObjectPicking-v0:
   batch_size: 64
   buffer_size: 100000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: pd

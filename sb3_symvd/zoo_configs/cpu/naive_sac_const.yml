@@ -5,13 +5,13 @@ symvd/BlockInBowl-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: constant
@@ -37,13 +37,13 @@ symvd/BlockPulling-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: constant
@@ -73,13 +73,13 @@ symvd/BlockPushing-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: constant
@@ -105,13 +105,13 @@ symvd/BlockReaching-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: constant
@@ -141,13 +141,13 @@ symvd/BlockStacking-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: constant
@@ -173,13 +173,13 @@ symvd/DrawerOpening-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: constant
@@ -205,13 +205,13 @@ symvd/ObjectPicking-v0:
   batch_size: 64
   buffer_size: 20000
   distill: naive
-  ema_factor: 0.25
+  ema_factor: 0.17
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 1.0
-  kp: 0.5
+  kd: 3.2
+  kp: 0.39
   lambda_init: 1.0
   lambda_max: 1.0
   lambda_schedule: constant
