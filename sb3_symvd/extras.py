@@ -45,8 +45,9 @@ def import_optional(name: str, extra: str, feature: str) -> ModuleType:
 
 def missing_extra(error: ModuleNotFoundError, extra: str, feature: str) -> MissingExtraError:
     """The :class:`MissingExtraError` for ``error`` (raise it ``from error``), for ``try: import ...`` blocks."""
+    package = (error.name or "?").partition(".")[0]  # the distribution installs the top-level package
     return MissingExtraError(
-        f"{feature} needs the optional package {error.name!r}, which is not installed: {install_hint(extra)}"
+        f"{feature} needs the optional package {package!r}, which is not installed: {install_hint(extra)}"
     )
 
 

@@ -2,8 +2,8 @@
 # What `pip install sb3-symvd` (no extras) gives a user: builds the wheel from the checkout, installs it into a
 # fresh virtual environment (CPU PyTorch first) and, from outside the checkout, imports SymVDSAC, trains it for a
 # few steps on a package env, and runs `python -m sb3_symvd.zoo train --help`. Without the zoo extra (rl-zoo3)
-# that prints the plugin's own flags and the `pip install 'sb3-symvd[zoo]'` line, and exits 0; a zoo run exits 1
-# with the same line. Takes about a minute on a warm pip cache (see the README).
+# that prints the plugin's own flags and the `pip install 'sb3-symvd[zoo]'` line, and exits 0; a zoo run exits
+# non-zero (2: input refused before anything is built) with the same line. Takes about a minute on a warm pip cache (see the README).
 #   bash scripts/check_bare_wheel.sh [WORK_DIR]    (default: a temporary folder, removed afterwards)
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
@@ -60,4 +60,4 @@ if run="$("$venv_python" -m sb3_symvd.zoo train --algo symvd_sac --env symvd/Blo
     echo "a zoo run without rl-zoo3 exited 0: $run"; exit 1
 fi
 grep -qF "pip install 'sb3-symvd[zoo]'" <<<"$run" || { echo "a zoo run without rl-zoo3 said: $run"; exit 1; }
-echo "ok: python -m sb3_symvd.zoo train --help lists the plugin flags and names the zoo extra; a run exits 1 with it"
+echo "ok: python -m sb3_symvd.zoo train --help lists the plugin flags and names the zoo extra; a run fails with it"

@@ -90,7 +90,7 @@ def test_optional_modules_cover_the_extras():
 #: What the probe calls (without the extras), with the module whose absence each call must report.
 FEATURE_CALLS = {
     "requests": "from sb3_symvd.teachers import VLAClient; VLAClient('http://127.0.0.1:9')",
-    "json_numpy": "from sb3_symvd.teachers.vla import _decode_action; _decode_action('[0.0]')",
+    "json_numpy": "from sb3_symvd.teachers import ActServer; ActServer(lambda body: None)",
     # fails before collecting any episode: teacher and env are never touched
     "pyarrow": "from sb3_symvd.teachers.export import export_lerobot; export_lerobot(None, None, 'unused')",
     "rl_zoo3": "from sb3_symvd.zoo import register; register()",
@@ -164,12 +164,13 @@ def test_a_feature_without_its_extra_names_the_pip_install_line(probe, module):
 
 
 def test_zoo_cli_without_rl_zoo3(probe):
-    """``--help`` lists the plugin's flags and names the extra (exit 0); a run stops with the extra (exit 1)."""
+    """``--help`` lists the plugin's flags and names the extra (exit 0); a run stops with the extra (exit 2, the
+    zoo's status for input refused before anything is built)."""
     helped, ran = probe[0]["zoo_cli"]["help"], probe[0]["zoo_cli"]["run"]
     assert helped["code"] == 0, helped
     assert "--preset" in helped["stdout"]
     assert_names_its_extra(helped["stdout"], "rl_zoo3")
-    assert ran["code"] == 1, ran
+    assert ran["code"] == 2, ran
     assert_names_its_extra(ran["stderr"], "rl_zoo3")
 
 

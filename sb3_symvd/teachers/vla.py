@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_symvd.extras import OptionalModule
+from sb3_symvd.extras import OptionalModule, require
 from sb3_symvd.teachers.base import Teacher
 from sb3_symvd.teachers.vla_mapping import VLA_ACTION_DIM, VLAActionMapping
 
@@ -271,6 +271,7 @@ class ActServer:
     """
 
     def __init__(self, handler: Handler, host: str = "127.0.0.1", port: int = 0):
+        require(json_numpy)  # here, not in a request thread, where it would only reset the connection
         self.handler = handler
         self.n_requests = 0
         server = self
