@@ -2,9 +2,14 @@
 
 ``pip install sb3-symvd`` installs what SymVDSAC, its policies, teachers and environments need. The VLA protocol
 and dataset export (``[vla]``), the rl-zoo3 entry point (``[zoo]``) and the experiment runner's TensorBoard logs
-and Ray backend (``[experiments]``) need extras. A module that uses one binds it with :class:`OptionalModule`, so
-that importing the module always works and the first use without the extra raises :class:`MissingExtraError`
-naming the ``pip install`` line that provides it.
+and Ray backend (``[experiments]``) need extras. Without its extra, a feature raises :class:`MissingExtraError`
+naming the ``pip install`` line that provides it, and importing the module that holds it still works:
+
+* module level: ``name = OptionalModule(...)`` imports the package at the first attribute access
+  (:func:`require` imports it at once, before slow work);
+* in a function: :func:`import_optional`;
+* a module that subclasses a class of the optional package cannot exist without it: its ``try:`` import block
+  raises :func:`missing_extra` (so importing that one module fails, with the message).
 """
 
 from __future__ import annotations
