@@ -22,6 +22,11 @@ Group actions for an element ``g`` (rotation index ``r``, optional reflection bi
       ``dy -> -dy`` when ``s = 1``); the yaw ``dtheta`` flips sign under a reflection; every other
       component (gripper ``p``, ``dz``) is left alone.
 
+Orbit targets (``distill="orbit"``)
+    ``a_bar(s) = (1/|G|) sum_g R_g^-1 a_T(L_g s)``: the teacher queried on every transformed observation, each answer
+    turned back into the frame of ``s`` and averaged (:meth:`SymmetryGroup.orbit_observations`,
+    :meth:`SymmetryGroup.orbit_average`). It is equivariant for any teacher and equals ``a_T`` for an equivariant one.
+
 Regular feature fields (equivariant networks)
     Field-major channels: channel ``n_rot * f + r`` is rotation ``r`` of field ``f``. The generator acts on
     a regular field by turning its spatial map and shifting ``r -> r + 1`` (e2cnn's ``regular_repr``).
@@ -173,6 +178,20 @@ class SymmetryGroup:
         """The group-averaging projector ``P = mean_g R_g``, shape ``(d, d)``."""
         return np.mean([self.action_matrix(g) for g in self.elements], axis=0)
 
+    def orbit_average(self, actions: np.ndarray) -> np.ndarray:
+        """The orbit target ``a_bar(s) = mean_g R_g^-1 a_g`` of ``actions`` ``(|G|, batch, d)``, row ``g`` being the
+        teacher's action ``a_T(L_g s)`` on the transformed observation (:meth:`orbit_observations`, same element
+        order); returns ``(batch, d)``. ``a_bar`` is equivariant, ``a_bar(L_h s) = R_h a_bar(s)``, and equals
+        ``a_T`` for an equivariant teacher; a world-frame constant bias ``b`` of the teacher becomes ``P b``."""
+        actions = np.asarray(actions)
+        if actions.shape[0] != self.order or actions.shape[-1] != self.layout.dim:
+            raise ValueError(
+                f"orbit_average needs actions of shape ({self.order}, batch, {self.layout.dim}) (one row per element "
+                f"of {self.name}), got {actions.shape}"
+            )
+        inverses = np.stack([np.linalg.inv(self.action_matrix(g)) for g in self.elements])
+        return (np.einsum("gij,gbj->bi", inverses, actions) / self.order).astype(actions.dtype)
+
     def invariant_mask(self) -> np.ndarray:
         """``m_i = 1`` iff ``(P a)_i = a_i`` for every ``a`` (row ``i`` of ``P`` is ``e_i``); float32 ``(d,)``."""
         proj = self.projector()
@@ -190,6 +209,11 @@ class SymmetryGroup:
         if remainder == 0:
             return th.rot90(out, quarter_turns % 4, dims=(-2, -1))
         return _rotate_bilinear(out, self.angle(g))
+
+    def orbit_observations(self, obs: th.Tensor) -> th.Tensor:
+        """``L_g obs`` for every element, stacked in :attr:`elements` order (the identity first): ``(..., H, W)``
+        -> ``(|G|, ..., H, W)``."""
+        return th.stack([self.transform_image(obs, g) for g in self.elements])
 
     def transform_regular(self, features: th.Tensor, g: GroupElement) -> th.Tensor:
         """Act on regular fields ``(B, n_rot*F, H, W)`` of the rotation subgroup: turn each map by ``g``

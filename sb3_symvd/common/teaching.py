@@ -20,17 +20,21 @@ react to the measured ``teacher_reward`` (:meth:`TeachingMixin._on_demonstration
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from typing import Any
 
 import numpy as np
+import torch as th
 from gymnasium import spaces
+from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.type_aliases import MaybeCallback, TrainFrequencyUnit
 
 from sb3_symvd.common.buffers import TeacherLabelled, TeacherReplayBuffer, teacher_buffer_class
+from sb3_symvd.symmetry import SymmetryGroup
 from sb3_symvd.teachers.base import Teacher
 
 TeacherArg = Teacher | str | dict[str, Any] | None
@@ -140,13 +144,36 @@ class TeachingMixin:
     def _needs_labels(self) -> bool:
         return self.teacher is not None and (self._collecting_demos or self._labels_online())
 
-    def _query_teacher(self) -> np.ndarray:
-        """The teacher's actions for the env's current states, checked, in action-space units ``(n_envs, d)``."""
+    def _query_teacher(self) -> tuple[np.ndarray, np.ndarray]:
+        """The teacher's actions for the env's current states and their labels, checked, in action-space units,
+        each ``(n_envs, d)``. The label is the action itself; with an :meth:`_orbit_group` it is the orbit target
+        ``a_bar(s)`` (:meth:`~sb3_symvd.symmetry.SymmetryGroup.orbit_average`) of one batched
+        ``act_on_observations`` call on the ``|G| * n_envs`` transformed observations, whose identity rows are the
+        actions (the teacher still acts as itself in demonstrations)."""
         assert self.teacher is not None and self.env is not None
-        actions = np.asarray(self.teacher.act(self.env, self._last_obs), dtype=np.float32)
+        group = self._orbit_group()
+        if group is None:
+            actions = self._checked_teacher_actions(self.teacher.act(self.env, self._last_obs), self.n_envs)
+            return actions, actions
+        orbit = group.orbit_observations(th.as_tensor(self._last_obs)).numpy()  # (|G|, n_envs, *obs_shape)
+        flat = orbit.reshape(-1, *orbit.shape[2:])
+        actions = self._checked_teacher_actions(self.teacher.act_on_observations(flat), len(flat))
+        actions = actions.reshape(group.order, self.n_envs, -1)
+        assert isinstance(self.action_space, spaces.Box)
+        # the box need not be invariant under the group (C8 turns a corner out of it)
+        return actions[0], np.clip(group.orbit_average(actions), self.action_space.low, self.action_space.high)
+
+    def _orbit_group(self) -> SymmetryGroup | None:
+        """The group whose orbit average labels the transitions; ``None``: the teacher's own actions."""
+        return None
+
+    def _checked_teacher_actions(self, actions: np.ndarray, n_rows: int) -> np.ndarray:
+        """``actions`` as float32 ``(n_rows, d)``, finite and inside the action box (then clipped to it)."""
+        assert self.teacher is not None
+        actions = np.asarray(actions, dtype=np.float32)
         step = self._demo_steps if self._collecting_demos else self.num_timesteps
         where = f"teacher {self.teacher!r} at {'demonstration' if self._collecting_demos else 'training'} step {step}"
-        expected = (self.n_envs, *self.action_space.shape)
+        expected = (n_rows, *self.action_space.shape)
         if actions.shape != expected and actions.size == np.prod(expected):
             actions = actions.reshape(expected)
         if actions.shape != expected:
@@ -166,11 +193,11 @@ class TeachingMixin:
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         """SB3's exploration action (the teacher's during demonstrations); also labels the current state."""
-        teacher_actions = self._query_teacher() if self._needs_labels() else None
-        self._pending_teacher_actions = None if teacher_actions is None else self.policy.scale_action(teacher_actions)
+        teacher_actions, labels = self._query_teacher() if self._needs_labels() else (None, None)
+        self._pending_teacher_actions = None if labels is None else self.policy.scale_action(labels)
         if self._collecting_demos:
-            assert teacher_actions is not None and self._pending_teacher_actions is not None
-            return teacher_actions, self._pending_teacher_actions
+            assert teacher_actions is not None
+            return teacher_actions, self.policy.scale_action(teacher_actions)
         return super()._sample_action(learning_starts, action_noise, n_envs)  # type: ignore[misc]
 
     def _store_transition(
@@ -217,6 +244,7 @@ class TeachingMixin:
         segments_ended = env_reset and isinstance(self.replay_buffer, TeacherLabelled)
         if segments_ended:
             self.replay_buffer.end_segments()
+        self._right_size_buffer(total_timesteps, demos_due)
         with warnings.catch_warnings():
             if segments_ended:
                 warnings.filterwarnings("ignore", message=_TRUNCATION_WARNING)
@@ -230,6 +258,26 @@ class TeachingMixin:
             if demos_due:
                 self.collect_demonstrations(self.n_demo_episodes, progress_bar=progress_bar)
         return total_timesteps, callback
+
+    def _right_size_buffer(self, total_timesteps: int, demos_due: bool) -> None:
+        """Fit a teacher-labelled buffer to this ``learn`` (``TeacherLabelled.right_size``, capped by
+        ``buffer_size``): the transitions stored, ``total_timesteps`` more plus one rollout of overshoot, and the
+        demonstrations still due, each an upper bound from the env's ``TimeLimit``. Without a known limit where one
+        is needed, the full ``buffer_size``. No RNG is drawn, and SB3 samples ``randint(0, pos)`` until the buffer
+        is full, so the draws are those of a full-size buffer; it never fills before the bound is reached.
+        """
+        buffer = self.replay_buffer
+        if not isinstance(buffer, TeacherLabelled):
+            return
+        n_envs, limit = self.n_envs, _max_episode_steps(self.env)
+        per_episode = self.train_freq.unit == TrainFrequencyUnit.EPISODE
+        if limit is None and (demos_due or per_episode):
+            buffer.right_size(buffer.max_buffer_size * n_envs)
+            return
+        rollout = self.train_freq.frequency * (limit if per_episode else 1) * n_envs
+        # with several envs, demonstration episodes still running when the count is reached are stored too
+        demos = math.ceil(self.n_demo_episodes / n_envs) * limit * n_envs if demos_due else 0
+        buffer.right_size(buffer.size() * n_envs + total_timesteps + rollout + demos)
 
     def collect_demonstrations(self, n_episodes: int, progress_bar: bool = False) -> float:
         """Store ``n_episodes`` teacher-acted episodes (``is_demo=True``) and measure ``teacher_reward``.
@@ -289,6 +337,16 @@ class TeachingMixin:
             self.logger.record("rollout/teacher_reward", self.teacher_reward)
         super().dump_logs(*args, **kwargs)  # type: ignore[misc]
 
+    @classmethod
+    def load(cls, *args: Any, **kwargs: Any) -> Any:
+        """SB3's ``load``, with an empty teacher-labelled buffer cut to one row per env: SB3's ``_setup_model``
+        allocates ``buffer_size`` rows, which ``predict`` never uses; ``learn`` grows it to the run
+        (:meth:`_right_size_buffer`) and ``load_replay_buffer`` replaces it."""
+        model = super().load(*args, **kwargs)  # type: ignore[misc]
+        if isinstance(model.replay_buffer, TeacherLabelled) and model.replay_buffer.size() == 0:
+            model.replay_buffer.right_size(1)
+        return model
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "teacher", "_pending_teacher_actions"]  # type: ignore[misc]
 
@@ -300,6 +358,16 @@ def _env_name(env: Any) -> str:
         return spec.id
     first = env.envs[0] if hasattr(env, "envs") else env  # DummyVecEnv keeps its envs in process
     return type(getattr(first, "unwrapped", first)).__name__
+
+
+def _max_episode_steps(env: Any) -> int | None:
+    """The ``TimeLimit`` of a (vectorised) env's first sub-env (its wrapper, else its spec), ``None`` if unknown."""
+    if env is None:
+        return None
+    if env.env_is_wrapped(TimeLimit, indices=[0])[0]:
+        return int(env.get_attr("_max_episode_steps", indices=[0])[0])
+    spec = env.get_attr("spec", indices=[0])[0]
+    return getattr(spec, "max_episode_steps", None)
 
 
 def _sb3_base_name(model: Any) -> str:

@@ -6,6 +6,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, ConvertCallback
@@ -14,7 +15,9 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_symvd.common.distillation import DistilledSAC
+from sb3_symvd.common.hyperparams import typed_init
 from sb3_symvd.common.teaching import TeacherArg, TeachingMixin
+from sb3_symvd.symmetry import SymmetryGroup
 from sb3_symvd.symvd_sac.lambda_controller import (
     DEFAULT_EMA_FACTOR,
     DEFAULT_KD,
@@ -27,7 +30,7 @@ from sb3_symvd.symvd_sac.lambda_controller import (
 )
 from sb3_symvd.symvd_sac.policies import POLICY_ALIASES
 
-DISTILL_MODES = ("symmetric", "naive", "none")
+DISTILL_MODES = ("symmetric", "naive", "orbit", "none")
 
 
 class SymVDSAC(TeachingMixin, DistilledSAC):
@@ -38,7 +41,12 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     it is averaged over the batch rows that carry a teacher label (sum over action dims, mean over the batch).
     ``distill="naive"``: ``m = 1`` on every dim; ``"symmetric"``: ``m`` is the invariant mask of
     ``policy.symmetry_group`` (C4: ``[1, 0, 0, 1, 1]``) or ``distill_mask``; ``"none"``: plain SAC (a teacher, if
-    given, still fills the demonstrations). Critic and entropy updates are SAC's.
+    given, still fills the demonstrations); ``"orbit"``: ``m = 1`` on the orbit target ``a_bar(s) = mean_g R_g^-1
+    a_T(L_g s)`` over ``policy.symmetry_group`` (:meth:`~sb3_symvd.symmetry.SymmetryGroup.orbit_average`), stored
+    instead of ``a_T(s)``: the teacher's equivariant part on every dim, its symmetry-breaking part removed. It needs a
+    teacher that acts on observations (``Teacher.acts_on_observations``: ``PolicyTeacher`` of an SB3 / DrQ-fD /
+    TD3+BC model), queried once per step on the ``|G|`` transformed observations. Critic and entropy updates are
+    SAC's.
 
     The teacher (:class:`~sb3_symvd.common.teaching.TeachingMixin`) is queried once per transition at collection
     time on the env's current state and its action is stored, scaled with ``policy.scale_action``, in a
@@ -57,7 +65,7 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         (``sb3_symvd.envs.TASK_TABLE``: its calibrated teacher, else its imperfect planner), or no teacher on other
         envs (one warning). A spec is saved with the model and resolved again by ``load``; an instance is not (pass
         ``teacher=`` to ``load``).
-    :param distill: ``"symmetric"``, ``"naive"`` or ``"none"``.
+    :param distill: ``"symmetric"``, ``"naive"``, ``"orbit"`` or ``"none"``.
     :param distill_mask: explicit per-dim mask (list of 0/1) overriding the group's invariant mask.
     :param lambda_schedule: ``"pd"`` (the PD controller) or ``"constant"`` (``lambda = lambda_init``).
     :param lambda_init: ``lambda_0``. :param lambda_max: upper clip of lambda.
@@ -80,6 +88,7 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**SAC.policy_aliases, **POLICY_ALIASES}
 
+    @typed_init  # keyword types and names checked before anything is built
     def __init__(
         self,
         policy: str | type[BasePolicy],
@@ -189,14 +198,36 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     # ------------------------------------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
         super()._setup_model()
+        if self.teacher is not None and self.distill == "orbit":
+            self._check_orbit_teacher()
         self._mask = None if self.teacher is None else th.as_tensor(self._resolve_mask(), device=self.device)
 
+    def _check_orbit_teacher(self) -> None:
+        """``distill="orbit"`` needs a group, image observations to transform and a teacher that acts on them."""
+        assert self.teacher is not None
+        if getattr(self.policy, "symmetry_group", None) is None:
+            raise ValueError(
+                f"distill='orbit' averages the teacher over a symmetry group, but {type(self.policy).__name__} has "
+                "no `symmetry_group`: use policy='EquiCnnPolicy'"
+            )
+        if not isinstance(self.observation_space, spaces.Box) or len(self.observation_space.shape) < 2:
+            raise ValueError(f"distill='orbit' transforms image observations (..., H, W), got {self.observation_space}")
+        if not self.teacher.acts_on_observations:
+            raise ValueError(
+                f"distill='orbit' queries the teacher on the transformed observations L_g s, but {self.teacher!r} "
+                f"reads {self.teacher.reads}. Use a teacher that acts on the student's observation (PolicyTeacher of "
+                "an SB3, DrQ-fD or TD3+BC model), or distill='symmetric'"
+            )
+
+    def _orbit_group(self) -> SymmetryGroup | None:
+        return self.policy.symmetry_group if self.distill == "orbit" else None
+
     def _resolve_mask(self) -> np.ndarray:
-        """The per-dim distillation mask ``m``, float32 (ones for naive, zeros for none)."""
+        """The per-dim distillation mask ``m``, float32 (ones for naive and orbit, zeros for none)."""
         action_dim = int(np.prod(self.action_space.shape))
         if self.distill == "none":
             return np.zeros(action_dim, dtype=np.float32)
-        if self.distill == "naive":
+        if self.distill in ("naive", "orbit"):
             return np.ones(action_dim, dtype=np.float32)
         if self.distill_mask is not None:
             mask = np.asarray(self.distill_mask, dtype=np.float32)

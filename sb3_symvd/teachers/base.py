@@ -23,6 +23,11 @@ class Teacher(ABC):
 
     #: A short human-readable name, used in logs and error messages.
     name: str = "teacher"
+    #: Whether :meth:`act_on_observations` works: the action is a function of the student's observation alone, so
+    #: the teacher can be asked about observations no env shows (orbit distillation queries it on ``L_g s``).
+    acts_on_observations: bool = False
+    #: What the teacher reads besides the observation (the reason :meth:`act_on_observations` is unavailable).
+    reads: str = "the environment's current state through the VecEnv, not only the student's observation"
 
     @abstractmethod
     def act(self, env: VecEnv, observations: np.ndarray) -> np.ndarray:
@@ -32,6 +37,14 @@ class Teacher(ABC):
         :param observations: the student's observations of those states, shape ``(n_envs, *obs_shape)``.
         :return: actions in action-space units, shape ``(n_envs, action_dim)``.
         """
+
+    def act_on_observations(self, observations: np.ndarray) -> np.ndarray:
+        """Actions for an arbitrary batch of student observations ``(batch, *obs_shape)``, shape ``(batch,
+        action_dim)`` in action-space units; only for teachers with ``acts_on_observations``."""
+        raise NotImplementedError(
+            f"{self!r} cannot act on arbitrary observations (e.g. the transformed copies L_g s of orbit "
+            f"distillation): it reads {self.reads}"
+        )
 
     def reset(self, env_indices: np.ndarray) -> None:
         """Called when the episodes of ``env_indices`` have ended (their current state is a fresh reset).
@@ -47,6 +60,7 @@ class PlannerTeacher(Teacher):
     """The scripted expert of each environment (``env.unwrapped.planner_action()``, privileged state)."""
 
     name = "planner"
+    reads = "the simulator's privileged state (env.planner_action()), which a transformed observation does not move"
 
     def act(self, env: VecEnv, observations: np.ndarray) -> np.ndarray:
         return np.stack(env.env_method("planner_action")).astype(np.float32)

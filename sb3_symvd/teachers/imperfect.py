@@ -53,6 +53,8 @@ class ImperfectTeacher(Teacher):
         ``None``: the env's ``action_layout`` (:func:`~sb3_symvd.symmetry.action_layout_of`).
     """
 
+    reads = "its base teacher's state (the planner's privileged state by default) and per-env random streams"
+
     def __init__(
         self,
         base: Teacher | None = None,

@@ -130,13 +130,18 @@ class PolicyTeacher(Teacher):
                 f"PolicyTeacher: expected a model path, an SB3 model or a callable, got {type(policy).__name__}"
             )
 
+    acts_on_observations = True
+
     def act(self, env: VecEnv, observations: np.ndarray) -> np.ndarray:
-        if self.model is not None:
-            actions, _ = self.model.predict(observations, deterministic=self.deterministic)
-        else:
-            actions = self._fn(observations)
-        actions = np.asarray(actions, dtype=np.float32)
+        actions = self.act_on_observations(observations)
         expected = (env.num_envs, *env.action_space.shape)
         if actions.shape != expected:
             raise ValueError(f"{self.name}: actions of shape {actions.shape}, expected {expected} (n_envs, action_dim)")
         return actions
+
+    def act_on_observations(self, observations: np.ndarray) -> np.ndarray:
+        if self.model is not None:
+            actions, _ = self.model.predict(observations, deterministic=self.deterministic)
+        else:
+            actions = self._fn(observations)
+        return np.asarray(actions, dtype=np.float32)

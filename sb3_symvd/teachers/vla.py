@@ -151,6 +151,7 @@ class VLATeacher(Teacher):
     """
 
     name = "vla"
+    reads = "a front-view image rendered by the env (render_front_view) and keeps per-env action chunks"
 
     def __init__(
         self,
