@@ -25,6 +25,7 @@ import warnings
 from typing import Any
 
 import numpy as np
+import torch as th
 from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
@@ -33,6 +34,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import MaybeCallback, TrainFrequencyUnit
 
 from sb3_symvd.common.buffers import TeacherLabelled, TeacherReplayBuffer, teacher_buffer_class
+from sb3_symvd.symmetry import SymmetryGroup
 from sb3_symvd.teachers.base import Teacher
 
 TeacherArg = Teacher | str | dict[str, Any] | None
@@ -142,13 +144,36 @@ class TeachingMixin:
     def _needs_labels(self) -> bool:
         return self.teacher is not None and (self._collecting_demos or self._labels_online())
 
-    def _query_teacher(self) -> np.ndarray:
-        """The teacher's actions for the env's current states, checked, in action-space units ``(n_envs, d)``."""
+    def _query_teacher(self) -> tuple[np.ndarray, np.ndarray]:
+        """The teacher's actions for the env's current states and their labels, checked, in action-space units,
+        each ``(n_envs, d)``. The label is the action itself; with an :meth:`_orbit_group` it is the orbit target
+        ``a_bar(s)`` (:meth:`~sb3_symvd.symmetry.SymmetryGroup.orbit_average`) of one batched
+        ``act_on_observations`` call on the ``|G| * n_envs`` transformed observations, whose identity rows are the
+        actions (the teacher still acts as itself in demonstrations)."""
         assert self.teacher is not None and self.env is not None
-        actions = np.asarray(self.teacher.act(self.env, self._last_obs), dtype=np.float32)
+        group = self._orbit_group()
+        if group is None:
+            actions = self._checked_teacher_actions(self.teacher.act(self.env, self._last_obs), self.n_envs)
+            return actions, actions
+        orbit = group.orbit_observations(th.as_tensor(self._last_obs)).numpy()  # (|G|, n_envs, *obs_shape)
+        flat = orbit.reshape(-1, *orbit.shape[2:])
+        actions = self._checked_teacher_actions(self.teacher.act_on_observations(flat), len(flat))
+        actions = actions.reshape(group.order, self.n_envs, -1)
+        assert isinstance(self.action_space, spaces.Box)
+        # the box need not be invariant under the group (C8 turns a corner out of it)
+        return actions[0], np.clip(group.orbit_average(actions), self.action_space.low, self.action_space.high)
+
+    def _orbit_group(self) -> SymmetryGroup | None:
+        """The group whose orbit average labels the transitions; ``None``: the teacher's own actions."""
+        return None
+
+    def _checked_teacher_actions(self, actions: np.ndarray, n_rows: int) -> np.ndarray:
+        """``actions`` as float32 ``(n_rows, d)``, finite and inside the action box (then clipped to it)."""
+        assert self.teacher is not None
+        actions = np.asarray(actions, dtype=np.float32)
         step = self._demo_steps if self._collecting_demos else self.num_timesteps
         where = f"teacher {self.teacher!r} at {'demonstration' if self._collecting_demos else 'training'} step {step}"
-        expected = (self.n_envs, *self.action_space.shape)
+        expected = (n_rows, *self.action_space.shape)
         if actions.shape != expected and actions.size == np.prod(expected):
             actions = actions.reshape(expected)
         if actions.shape != expected:
@@ -168,11 +193,11 @@ class TeachingMixin:
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         """SB3's exploration action (the teacher's during demonstrations); also labels the current state."""
-        teacher_actions = self._query_teacher() if self._needs_labels() else None
-        self._pending_teacher_actions = None if teacher_actions is None else self.policy.scale_action(teacher_actions)
+        teacher_actions, labels = self._query_teacher() if self._needs_labels() else (None, None)
+        self._pending_teacher_actions = None if labels is None else self.policy.scale_action(labels)
         if self._collecting_demos:
-            assert teacher_actions is not None and self._pending_teacher_actions is not None
-            return teacher_actions, self._pending_teacher_actions
+            assert teacher_actions is not None
+            return teacher_actions, self.policy.scale_action(teacher_actions)
         return super()._sample_action(learning_starts, action_noise, n_envs)  # type: ignore[misc]
 
     def _store_transition(
