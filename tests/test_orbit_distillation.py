@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_symvd import SymVDSAC
@@ -145,6 +146,18 @@ def test_learn_stores_the_orbit_average_from_one_batched_call_per_step():
         assert not np.allclose(buffer.teacher_actions[row], raw, atol=1e-3)  # the bias is gone from the label
         if buffer.is_demo[row].all():  # demonstrations execute the teacher's own action
             np.testing.assert_allclose(buffer.actions[row], raw, atol=1e-6)
+
+
+def test_an_sb3_model_teaches_with_orbit_labels():
+    sb3_teacher = SAC("MlpPolicy", toy_vec_env(), policy_kwargs=dict(net_arch=[8]), buffer_size=1, seed=0)
+    teacher = PolicyTeacher(sb3_teacher)
+    states = np.random.default_rng(2).uniform(size=(3, 2, SIDE, SIDE)).astype(np.float32)
+    np.testing.assert_array_equal(
+        teacher.act_on_observations(states), sb3_teacher.predict(states, deterministic=True)[0]
+    )
+    model = orbit_model(teacher)
+    model.learn(2)
+    assert np.isfinite(model.replay_buffer.teacher_actions[: model.replay_buffer.pos]).all()
 
 
 @pytest.mark.parametrize(
