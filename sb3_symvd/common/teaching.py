@@ -8,7 +8,8 @@
   plain SB3 self). A spec is saved with the model and resolved again by ``load``; an instance is not saved;
 * queries it once per transition, at collection time, on the env's current state ``s_t``; checks shape, finiteness
   and range; scales the action with ``policy.scale_action`` (the units SB3's buffer stores); and stages it in a
-  teacher-labelled buffer (``sb3_symvd.common.buffers.TeacherLabelled``), which stores it with the row of ``s_t``;
+  teacher-labelled buffer (``sb3_symvd.common.buffers.TeacherLabelled``), which stores it with the row of ``s_t``
+  (with an orbit group, :meth:`TeachingMixin._orbit_group`, the label is the teacher's orbit average instead);
 * before the first ``learn``, stores ``n_demo_episodes`` teacher-acted episodes (``is_demo=True``; they do not count
   in ``num_timesteps``) and measures their mean return, ``teacher_reward``;
 * resets the teacher's per-env state whenever an episode ends or the env is reset.
