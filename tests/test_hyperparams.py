@@ -6,6 +6,7 @@ import warnings
 
 import pytest
 import yaml
+from toy_env import ToyReachGraspEnv
 
 from sb3_symvd import SymVDSAC
 from sb3_symvd.common import hyperparams
@@ -112,3 +113,27 @@ def test_typed_init_checks_keywords_before_the_constructor_body_runs():
         Child("env", rat=1.0)
     assert len(built) == 1, "the constructor body ran despite a bad argument"
     assert "gain" in constructor_hints(Child) and "steps" in constructor_hints(Child)
+
+
+class CountingEnv(ToyReachGraspEnv):
+    built = 0
+
+    def __init__(self, **kwargs):
+        type(self).built += 1
+        super().__init__(size=32, **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("algo_class", "bad"), [(SymVDSAC, {"kp": "fast"}), (DrQfD, {"bc_coeff": 1}), (TD3BC, {"alpha": []})]
+)
+def test_the_algorithms_check_their_keywords_before_building_the_env(algo_class, bad):
+    import gymnasium as gym
+
+    if "test_hyperparams/Counting-v0" not in gym.registry:
+        gym.register("test_hyperparams/Counting-v0", entry_point=CountingEnv)
+    CountingEnv.built = 0
+    with pytest.raises(ValueError, match=algo_class.__name__):
+        algo_class("CnnPolicy" if algo_class is SymVDSAC else "DrQCnnPolicy", "test_hyperparams/Counting-v0", **bad)
+    assert CountingEnv.built == 0
+    model = SymVDSAC("EquiCnnPolicy", "test_hyperparams/Counting-v0", kp="3e-5", buffer_size=10, distill="none")
+    assert model.lambda_controller.kp == 3e-5 and CountingEnv.built >= 1  # converted, then built

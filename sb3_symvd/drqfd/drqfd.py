@@ -11,6 +11,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_symvd.common.buffers import TeacherReplayBufferSamples
 from sb3_symvd.common.distillation import DistilledSAC
+from sb3_symvd.common.hyperparams import typed_init
 from sb3_symvd.common.teaching import TeacherArg, TeachingMixin, image_buffer_defaults
 from sb3_symvd.drqfd.augment import random_rotation, random_shift
 from sb3_symvd.drqfd.policies import DrQCnnPolicy
@@ -43,6 +44,7 @@ class DrQfD(TeachingMixin, DistilledSAC):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**SAC.policy_aliases, "DrQCnnPolicy": DrQCnnPolicy}
     distill_log_key: ClassVar[str] = "train/bc_loss"
 
+    @typed_init  # keyword types and names checked before anything is built
     def __init__(
         self,
         policy: str | type[BasePolicy],

@@ -15,6 +15,7 @@ from stable_baselines3.td3.policies import CnnPolicy
 from torch.nn import functional as F
 
 from sb3_symvd.common.distillation import distillation_loss
+from sb3_symvd.common.hyperparams import typed_init
 from sb3_symvd.common.teaching import TeacherArg, TeachingMixin, image_buffer_defaults
 from sb3_symvd.common.torch_layers import DrQEncoder
 
@@ -46,6 +47,7 @@ class TD3BC(TeachingMixin, TD3):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**TD3.policy_aliases, "DrQCnnPolicy": TD3BCCnnPolicy}
 
+    @typed_init  # keyword types and names checked before anything is built
     def __init__(
         self,
         policy: str | type[BasePolicy],
