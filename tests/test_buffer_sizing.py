@@ -9,6 +9,8 @@ from toy_env import BiasedTeacher, ToyReachGraspEnv
 
 from sb3_symvd import SymVDSAC
 from sb3_symvd.common.buffers import TeacherReplayBuffer
+from sb3_symvd.drqfd import DrQfD
+from sb3_symvd.td3bc import TD3BC
 
 LIMIT = 8  # the toy env's own max_steps, declared to SB3 by a TimeLimit
 DEMOS = 3
@@ -40,6 +42,23 @@ def test_learn_allocates_the_run_bound_capped_by_buffer_size(buffer_size):
     if buffer_size >= bound:  # nothing was overwritten: every transition is stored once
         assert not buffer.full and buffer.pos == model.num_timesteps + model._demo_steps
         assert buffer.is_demo[: model._demo_steps].all() and not buffer.is_demo[model._demo_steps : buffer.pos].any()
+
+
+@pytest.mark.parametrize("algo", [DrQfD, TD3BC])
+def test_every_teaching_algorithm_right_sizes(algo):
+    model = algo(
+        "MlpPolicy",
+        _env(),
+        demo_teacher=BiasedTeacher(),
+        n_demo_episodes=DEMOS,
+        buffer_size=1_000,
+        learning_starts=10_000,
+        policy_kwargs={"net_arch": [8]},
+        seed=0,
+    )
+    model.learn(40)
+    spare = int(model.replay_buffer.optimize_memory_usage)  # DrQ-fD's default: one row for the pending next obs
+    assert model.replay_buffer.buffer_size == 40 + 1 + DEMOS * LIMIT + spare
 
 
 def test_a_continued_learn_grows_the_buffer_and_keeps_its_rows():
