@@ -137,3 +137,16 @@ def test_the_algorithms_check_their_keywords_before_building_the_env(algo_class,
     assert CountingEnv.built == 0
     model = SymVDSAC("EquiCnnPolicy", "test_hyperparams/Counting-v0", kp="3e-5", buffer_size=10, distill="none")
     assert model.lambda_controller.kp == 3e-5 and CountingEnv.built >= 1  # converted, then built
+
+
+def test_numpy_scalars_paths_and_namedtuples_are_accepted_as_sb3_takes_them(tmp_path):
+    import numpy as np
+    from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
+
+    checked = check_hyperparams(
+        SymVDSAC, {"seed": np.int64(3), "gamma": np.float32(0.5), "use_sde": np.bool_(False), "tensorboard_log": tmp_path}
+    )
+    assert checked == {"seed": 3, "gamma": 0.5, "use_sde": False, "tensorboard_log": tmp_path}
+    assert type(checked["seed"]) is int
+    freq = TrainFreq(4, TrainFrequencyUnit.STEP)
+    assert coerce(freq, tuple[int, TrainFrequencyUnit]) is freq

@@ -18,12 +18,16 @@ import collections.abc
 import difflib
 import functools
 import inspect
+import numbers
+import os
 import re
 import types
 import typing
 import warnings
 from collections.abc import Callable, Mapping
 from typing import Any
+
+import numpy as np
 
 #: What Python's ``float()`` reads as a finite number and YAML 1.1 may leave a string (``3e-5``, ``1e5``, ``+2``).
 _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
@@ -143,29 +147,29 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
             return value
         raise _Mismatch
     if hint is float:
-        if isinstance(value, bool):
+        if isinstance(value, bool | np.bool_):
             raise _Mismatch
-        if isinstance(value, int | float):
+        if isinstance(value, numbers.Real):  # numpy scalars included
             return float(value)
         if isinstance(value, str):
             return _number(value, key, float)
         raise _Mismatch
     if hint is int:
-        if isinstance(value, bool):
+        if isinstance(value, bool | np.bool_):
             raise _Mismatch
-        if isinstance(value, int):
-            return value
-        if isinstance(value, float) and value.is_integer():
+        if isinstance(value, numbers.Integral):
+            return int(value)
+        if isinstance(value, numbers.Real) and float(value).is_integer():
             return int(value)
         if isinstance(value, str):
             return _number(value, key, int)
         raise _Mismatch
     if hint is bool:
-        if isinstance(value, bool):
-            return value
+        if isinstance(value, bool | np.bool_):
+            return bool(value)
         raise _Mismatch
     if hint is str:
-        if isinstance(value, str):
+        if isinstance(value, str | os.PathLike):  # SB3's ``str`` paths (tensorboard_log) take a Path as well
             return value
         raise _Mismatch
     if origin in (list, collections.abc.Sequence) or hint is list:
@@ -180,7 +184,8 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
             return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
         if args and len(args) != len(value):
             raise _Mismatch
-        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=False)))
+        items = tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=False)))
+        return value if isinstance(value, tuple) and items == value else items  # a namedtuple stays one
     if origin in (dict, collections.abc.Mapping) or hint is dict:
         if not isinstance(value, Mapping):
             raise _Mismatch
