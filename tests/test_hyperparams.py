@@ -143,9 +143,8 @@ def test_numpy_scalars_paths_and_namedtuples_are_accepted_as_sb3_takes_them(tmp_
     import numpy as np
     from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
-    checked = check_hyperparams(
-        SymVDSAC, {"seed": np.int64(3), "gamma": np.float32(0.5), "use_sde": np.bool_(False), "tensorboard_log": tmp_path}
-    )
+    numpy_values = {"seed": np.int64(3), "gamma": np.float32(0.5), "use_sde": np.bool_(False)}
+    checked = check_hyperparams(SymVDSAC, {**numpy_values, "tensorboard_log": tmp_path})
     assert checked == {"seed": 3, "gamma": 0.5, "use_sde": False, "tensorboard_log": tmp_path}
     assert type(checked["seed"]) is int
     freq = TrainFreq(4, TrainFrequencyUnit.STEP)
