@@ -46,6 +46,8 @@ def test_yaml_1_1_numbers_arrive_as_strings_and_are_converted_with_one_note(fres
         ("distill_mask", [1, "x"], r"distill_mask=\[1, 'x'\] \(list\): expected list\[float\] \| None"),
         ("policy_kwargs", "net_arch=[64]", r"expected dict\[str, any\] \| None"),
         ("buffer_size", True, r"expected int"),
+        ("train_freq", "4", r"train_freq='4' \(str\): expected int \| tuple"),  # SB3 refuses it too
+        ("train_freq", ("1", "episode"), r"expected int \| tuple\[int, str\]"),
     ],
 )
 def test_wrong_types_name_key_value_and_expected_type(key, value, message):

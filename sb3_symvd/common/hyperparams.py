@@ -4,9 +4,10 @@
 
 * a key the constructor does not take -> ``ValueError`` in one line, with the close matches (``difflib``);
 * a value of the wrong type -> ``ValueError`` naming the key, the value and the expected type;
-* a numeric string such as ``"3e-5"`` where a number is expected -> the number. PyYAML follows YAML 1.1, whose
-  float pattern needs a dot (``3.0e-5``), so ``kp: 3e-5`` in a zoo YAML file arrives as the *string* ``"3e-5"``;
-  a one-time note says so.
+* a numeric string such as ``"3e-5"`` where a number is expected (a scalar ``int`` / ``float``, also SB3's
+  ``float | Schedule``; not inside a list or tuple, nor ``train_freq``'s ``int | tuple``, which SB3 refuses as a
+  string) -> the number. PyYAML follows YAML 1.1, whose float pattern needs a dot (``3.0e-5``), so ``kp: 3e-5`` in
+  a zoo YAML file arrives as the *string* ``"3e-5"``; a one-time note says so.
 
 The expected types are the constructor's own type hints (``float | Schedule``, ``int | tuple[int, str]``, ...);
 for a constructor that passes ``**kwargs`` on (``DrQfD``, ``TD3BC``) the parents' signatures along the MRO count too.
@@ -121,7 +122,8 @@ def coerce(value: Any, hint: Any, key: str = "value") -> Any:
         raise ValueError(f"{key}={value!r} ({type(value).__name__}): expected {type_name(hint)}") from None
 
 
-def _coerce(value: Any, hint: Any, key: str) -> Any:
+def _coerce(value: Any, hint: Any, key: str, strings: bool = True) -> Any:
+    """``coerce``; ``strings``: numeric strings may become numbers (only a scalar number, not inside a container)."""
     if hint is Any or isinstance(hint, typing.TypeVar):
         return value
     if hint is type(None):
@@ -133,14 +135,15 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
         # exact fits first, so that "auto" stays a string for `ent_coef: str | float`
         for arg in args:
             try:
-                return _coerce_strict(value, arg, key)
+                return _coerce(value, arg, key, strings=False)
             except _Mismatch:
                 pass
-        for arg in args:
-            try:
-                return _coerce(value, arg, key)
-            except _Mismatch:
-                pass
+        if strings and _is_scalar_number(hint):  # not e.g. `train_freq: int | tuple`, where SB3 refuses "4"
+            for arg in args:
+                try:
+                    return _coerce(value, arg, key)
+                except _Mismatch:
+                    pass
         raise _Mismatch
     if hint is typing.Literal or origin is typing.Literal:
         if value in args:
@@ -151,7 +154,7 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
             raise _Mismatch
         if isinstance(value, numbers.Real):  # numpy scalars included
             return float(value)
-        if isinstance(value, str):
+        if isinstance(value, str) and strings:
             return _number(value, key, float)
         raise _Mismatch
     if hint is int:
@@ -161,7 +164,7 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
             return int(value)
         if isinstance(value, numbers.Real) and float(value).is_integer():
             return int(value)
-        if isinstance(value, str):
+        if isinstance(value, str) and strings:
             return _number(value, key, int)
         raise _Mismatch
     if hint is bool:
@@ -176,15 +179,16 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
         if not isinstance(value, list | tuple):
             raise _Mismatch
         item = args[0] if args else Any
-        return [_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
+        return [_coerce(v, item, f"{key}[{i}]", strings=False) for i, v in enumerate(value)]
     if origin is tuple:
         if not isinstance(value, list | tuple):
             raise _Mismatch
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+            return tuple(_coerce(v, args[0], f"{key}[{i}]", strings=False) for i, v in enumerate(value))
         if args and len(args) != len(value):
             raise _Mismatch
-        items = tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=False)))
+        pairs = enumerate(zip(value, args, strict=False))
+        items = tuple(_coerce(v, a, f"{key}[{i}]", strings=False) for i, (v, a) in pairs)
         return value if isinstance(value, tuple) and items == value else items  # a namedtuple stays one
     if origin in (dict, collections.abc.Mapping) or hint is dict:
         if not isinstance(value, Mapping):
@@ -205,11 +209,12 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
     return value  # a hint this checker does not model (a Protocol, a forward reference): not checked
 
 
-def _coerce_strict(value: Any, hint: Any, key: str) -> Any:
-    """:func:`_coerce` without string-to-number conversion (the first pass over a union's members)."""
-    if isinstance(value, str) and hint in (int, float):
-        raise _Mismatch
-    return _coerce(value, hint, key)
+def _is_scalar_number(hint: Any) -> bool:
+    """A union of ``int`` / ``float`` with ``None`` or a callable (SB3's ``float | Schedule``)."""
+    members = [a for a in typing.get_args(hint) if a is not type(None)]
+    numbers_in = [a for a in members if a in (int, float)]
+    others = [a for a in members if a not in (int, float)]
+    return bool(numbers_in) and all(typing.get_origin(a) is collections.abc.Callable for a in others)
 
 
 def unknown_key_error(key: str, known: collections.abc.Iterable[str], what: str) -> ValueError:
