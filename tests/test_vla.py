@@ -54,7 +54,8 @@ def test_mapping_scales_frames_and_gripper():
     vla = np.array([0.05, -0.025, 0.01, 0.3, -0.2, math.pi / 16, 1.0])
     env_action = mapping.to_env(vla)
     np.testing.assert_allclose(env_action[[DX, DY, DZ]], [1.0, -0.5, 0.2], atol=1e-6)
-    assert env_action[DTHETA] == pytest.approx(0.5) and env_action[GRIPPER] == pytest.approx(1.0)  # 1 = open
+    assert env_action[DTHETA] == pytest.approx(0.25)  # pi/16 of the envs' pi/4 yaw step
+    assert env_action[GRIPPER] == pytest.approx(1.0)  # 1 = open
     assert mapping.to_env(np.array([0, 0, 0, 0, 0, 0, 0.0]))[GRIPPER] == pytest.approx(-1.0)  # closed
     np.testing.assert_allclose(mapping.to_env(np.array([1.0, 0, 0, 0, 0, 0, 1]))[DX], 1.0)  # clipped
     turned = VLAActionMapping(frame_yaw=math.pi / 2).to_env(np.array([0.05, 0, 0, 0, 0, 0, 1]))
@@ -63,7 +64,7 @@ def test_mapping_scales_frames_and_gripper():
     assert inverted.to_env(np.array([0, 0, 0, 0, 0, 0, -0.8]))[GRIPPER] == 1.0
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (20, 5)).astype(np.float32)
-    for m in (mapping, VLAActionMapping(frame_yaw=0.7, translation_scale=0.03, rotation_scale=math.pi / 4)):
+    for m in (mapping, VLAActionMapping(frame_yaw=0.7, translation_scale=0.03, rotation_scale=math.pi / 8)):
         np.testing.assert_allclose(m.to_env(m.to_vla(actions)), actions, atol=1e-5)
     with pytest.raises(ValueError, match="7 components"):
         mapping.to_env(np.zeros(5))
