@@ -80,6 +80,15 @@ def test_without_a_teacher_a_package_task_uses_its_default_teacher_and_saves_its
     assert verbose.teacher_spec == model.teacher_spec
 
 
+def test_a_cnn_policy_student_on_a_package_task_takes_the_task_groups_mask():
+    """``SymVDSAC("CnnPolicy", env)`` (configuration (2) with the default ``distill="symmetric"``): the policy has
+    no group, so the mask comes from C4 acting on the env's declared action layout."""
+    model = SymVDSAC("CnnPolicy", gym.make("symvd/BlockReaching-v0", obs_size=64, max_episode_steps=2))
+    assert model._mask.tolist() == [1.0, 0.0, 0.0, 1.0, 1.0]
+    with pytest.raises(ValueError, match="declares no `action_layout`"):
+        SymVDSAC("MlpPolicy", ToyReachGraspEnv(), teacher=BiasedTeacher(), distill="symmetric")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("task_name", [name for name in TASK_TABLE if name != "BlockReaching"])
 def test_the_design_card_usage_runs_on_every_task(task_name):

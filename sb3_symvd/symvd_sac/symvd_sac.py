@@ -17,7 +17,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from sb3_symvd.common.distillation import DistilledSAC
 from sb3_symvd.common.hyperparams import typed_init
 from sb3_symvd.common.teaching import TeacherArg, TeachingMixin
-from sb3_symvd.symmetry import SymmetryGroup
+from sb3_symvd.symmetry import SymmetryGroup, action_layout_of
 from sb3_symvd.symvd_sac.lambda_controller import (
     DEFAULT_EMA_FACTOR,
     DEFAULT_KD,
@@ -232,17 +232,27 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         if self.distill_mask is not None:
             mask = np.asarray(self.distill_mask, dtype=np.float32)
         else:
-            group = getattr(self.policy, "symmetry_group", None)
+            group = getattr(self.policy, "symmetry_group", None) or self._task_group()
             if group is None:
                 raise ValueError(
                     f"distill='symmetric' needs the invariant mask of a symmetry group, but "
-                    f"{type(self.policy).__name__} has no `symmetry_group`: use policy='EquiCnnPolicy', "
-                    "or pass distill_mask=[1, 0, 0, 1, 1] (one 0/1 per action dim), or distill='naive'"
+                    f"{type(self.policy).__name__} has no `symmetry_group` and the env declares no `action_layout`: "
+                    "use policy='EquiCnnPolicy', or pass distill_mask=[1, 0, 0, 1, 1] (one 0/1 per action dim), or "
+                    "distill='naive'"
                 )
             mask = np.asarray(group.invariant_mask(), dtype=np.float32)
         if mask.shape != (action_dim,) or not np.all(np.isin(mask, (0.0, 1.0))):
             raise ValueError(f"distill mask must be {action_dim} values in {{0, 1}}, got {mask.tolist()}")
         return mask
+
+    def _task_group(self) -> SymmetryGroup | None:
+        """C4 on the env's declared ``action_layout`` (the package's tasks), for a policy without a group: the mask
+        is a property of the task's symmetry acting on actions, not of the network (configuration (2) with
+        ``distill="symmetric"`` on a ``CnnPolicy``). ``None`` when the env declares no layout."""
+        assert self.env is not None
+        if not self.env.has_attr("action_layout"):
+            return None
+        return SymmetryGroup(4, layout=action_layout_of(self.env))
 
     def _check_target_reward(self, target: float) -> None:
         """``target`` must be finite and, if the env declares ``reward_range`` (Gymnasium >= 1.0 envs need not), lie
