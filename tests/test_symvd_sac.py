@@ -1,7 +1,9 @@
 """SymVDSAC: the distillation losses and their gradients, SAC equivalence, collection, errors, save/load, logging."""
 
 import glob
+import logging
 import os
+import warnings
 
 import numpy as np
 import pytest
@@ -114,13 +116,17 @@ def test_without_distillation_the_update_is_sb3_sac():
         th.testing.assert_close(a, b, msg=name)
 
 
-def test_without_a_teacher_on_a_foreign_env_learn_is_sb3_sac():
-    """No teacher on an env that is not a package task: one warning, then SAC's own buffer, collection and update,
-    bit for bit (the default distill="symmetric" with a policy that has no symmetry group is no error)."""
+def test_without_a_teacher_on_a_foreign_env_learn_is_sb3_sac(caplog):
+    """No teacher on an env that is not a package task: one logged warning (no Python warning, so warning-strict
+    code keeps running), then SAC's own buffer, collection and update, bit for bit (the default distill="symmetric"
+    with a policy that has no symmetry group is no error)."""
     kwargs = dict(policy_kwargs=MLP, buffer_size=1_000, batch_size=16, learning_starts=20, seed=3)
-    with pytest.warns(UserWarning, match="not one of this package's tasks.*plain SAC") as record:
+    with warnings.catch_warnings(), caplog.at_level(logging.WARNING, logger="sb3_symvd"):
+        warnings.simplefilter("error")
         ours = SymVDSAC("MlpPolicy", _env(), **kwargs).learn(60)  # each model seeds the global RNGs when built
-    assert len(record) == 1 and ours.teacher is None and ours.distill == "symmetric"
+    record = [r for r in caplog.records if "not one of this package's tasks" in r.getMessage()]
+    assert len(record) == 1 and "plain SAC" in record[0].getMessage()
+    assert ours.teacher is None and ours.distill == "symmetric"
     sac = SAC("MlpPolicy", _env(), **kwargs).learn(60)
     assert type(ours.replay_buffer) is type(sac.replay_buffer)
     for (name, a), b in zip(ours.policy.state_dict().items(), sac.policy.state_dict().values()):

@@ -1,6 +1,8 @@
 """Teacher buffers inside SymVDSAC: labels aligned with their own observation across auto-resets and a second
 ``learn``, the teacher twin of each SB3 buffer; TeacherReplayBuffer's compact storage and memory."""
 
+import logging
+
 import numpy as np
 import pytest
 from gymnasium import spaces
@@ -108,10 +110,11 @@ def test_symvd_sac_stores_labels_in_the_teacher_twin_of_each_sb3_buffer(kind, kw
         assert model.replay_buffer.n_steps == 3 and model.replay_buffer.gamma == model.gamma
 
 
-def test_symvd_sac_without_a_teacher_keeps_sb3s_plain_her_buffer():
+def test_symvd_sac_without_a_teacher_keeps_sb3s_plain_her_buffer(caplog):
     env = DummyVecEnv([lambda i=i: CounterEnv(i, "dict") for i in range(3)])
-    with pytest.warns(UserWarning, match="without a teacher"):
+    with caplog.at_level(logging.WARNING, logger="sb3_symvd"):
         model = SymVDSAC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, learning_starts=10, batch_size=8)
+    assert "without a teacher" in caplog.text
     model.learn(20)
     assert type(model.replay_buffer) is HerReplayBuffer
 

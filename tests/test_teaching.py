@@ -1,5 +1,6 @@
 """The shared teaching core: task default teachers, one warning on foreign envs, n-step labels, cut episodes."""
 
+import logging
 import warnings
 
 import gymnasium as gym
@@ -96,11 +97,13 @@ def test_the_design_card_usage_runs_on_every_task(task_name):
     _check_task_default(_learn_with_task_default(task_name), task_name)
 
 
-def test_a_learned_teacher_algorithm_on_a_foreign_env_without_demonstrator_warns_once_and_skips_demos():
-    with pytest.warns(UserWarning, match="not one of this package's tasks.*plain SAC") as record:
+def test_a_learned_teacher_algorithm_on_a_foreign_env_without_demonstrator_warns_once_and_skips_demos(caplog):
+    with caplog.at_level(logging.WARNING, logger="sb3_symvd"):
         model = DrQfD("DrQCnnPolicy", _toy(), demo_teacher=None, batch_size=16, policy_kwargs=MLP)
         model.learn(10)
-    assert len(record) == 1 and model.teacher is None and model.teacher_reward is None
+    record = [r for r in caplog.records if "not one of this package's tasks" in r.getMessage()]
+    assert len(record) == 1 and "plain SAC" in record[0].getMessage()
+    assert model.teacher is None and model.teacher_reward is None
     assert model.replay_buffer.is_demo.sum() == 0
 
 

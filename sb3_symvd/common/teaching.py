@@ -4,8 +4,9 @@
 (:class:`sb3_symvd.teachers.base.Teacher`) and
 
 * resolves it: a ``Teacher``, a ``make_teacher`` spec, or (``None``) the default teacher of the package task the
-  env runs (``sb3_symvd.envs.TASK_TABLE``); on any other env, one warning and no teacher (the algorithm is then its
-  plain SB3 self). A spec is saved with the model and resolved again by ``load``; an instance is not saved;
+  env runs (``sb3_symvd.envs.TASK_TABLE``); on any other env, one ``logging`` warning (logger
+  ``sb3_symvd.common.teaching``) and no teacher (the algorithm is then its plain SB3 self). A spec is saved with
+  the model and resolved again by ``load``; an instance is not saved;
 * queries it once per transition, at collection time, on the env's current state ``s_t``; checks shape, finiteness
   and range; scales the action with ``policy.scale_action`` (the units SB3's buffer stores); and stages it in a
   teacher-labelled buffer (``sb3_symvd.common.buffers.TeacherLabelled``), which stores it with the row of ``s_t``
@@ -21,6 +22,7 @@ react to the measured ``teacher_reward`` (:meth:`TeachingMixin._on_demonstration
 from __future__ import annotations
 
 import json
+import logging
 import math
 import warnings
 from typing import Any
@@ -39,6 +41,8 @@ from sb3_symvd.symmetry import SymmetryGroup
 from sb3_symvd.teachers.base import Teacher
 
 TeacherArg = Teacher | str | dict[str, Any] | None
+
+logger = logging.getLogger(__name__)
 
 # SB3's warning when a replay_buffer_class is set together with n_steps > 1 (the mixin sets both itself).
 _NSTEP_IGNORED_WARNING = r"`n_steps=\d+` is ignored because a custom `replay_buffer_class`"
@@ -120,12 +124,16 @@ class TeachingMixin:
         if task is None:
             self.teacher_source = "none"
             where = "no env" if self.env is None else f"the env {_env_name(self.env)!r}"
-            warnings.warn(
-                f"{type(self).__name__}: no teacher given and {where} is not one of this package's tasks "
-                f"({', '.join(t.id for t in TASK_TABLE.values())}): training without a teacher, as plain "
-                f"{_sb3_base_name(self)} (no demonstrations, no distillation, train/lambda = 0). "
-                "Pass teacher=... (a sb3_symvd Teacher or a spec such as 'planner') to distill.",
-                stacklevel=6,  # the user's line that built the model (SymVDSAC, DrQfD)
+            # A logging warning, not warnings.warn: a drop-in SAC must not trip warning-strict code (SB3's own tests
+            # run SAC cases under simplefilter("error"), users run -W error); unconfigured logging prints it once.
+            logger.warning(
+                "%s: no teacher given and %s is not one of this package's tasks (%s): training without a teacher, as "
+                "plain %s (no demonstrations, no distillation, train/lambda = 0). Pass teacher=... (a sb3_symvd "
+                "Teacher or a spec such as 'planner') to distill.",
+                type(self).__name__,
+                where,
+                ", ".join(t.id for t in TASK_TABLE.values()),
+                _sb3_base_name(self),
             )
             return
         self.teacher_spec, self.teacher_source = task.default_teacher, "task"
