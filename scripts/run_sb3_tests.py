@@ -60,8 +60,16 @@ SAC_TEST_FILES = (
 )
 #: The files whose ``CnnPolicy`` cases are repeated with EquiCnnPolicy.
 CNN_TEST_FILES = ("test_cnn.py", "test_save_load.py")
-#: EquiCnnPolicy cases that cannot match SAC's by design, with the reason; reported apart from the twin failures.
+#: Cases that cannot match SAC's by design (a different default, a check EquiCnnPolicy must not make), with the
+#: reason; reported apart from the twin failures.
 KNOWN_DIFFERENCES: dict[str, dict[str, str]] = {
+    "symvd": {
+        "tests/test_gae.py::test_infinite_horizon[True-SAC]": (
+            "asserts a learned value reached with SAC's default batch_size=256; SymVDSAC's default is the paper's "
+            "batch_size=64, and SAC given batch_size=64 misses the same bound with the same value (52.536), while "
+            "SymVDSAC given SAC's batch_size=256 matches SAC exactly (50.658)"
+        ),
+    },
     "equi": {
         "tests/test_cnn.py::test_image_like_input[True-SAC]": (
             "expects the AssertionError of SB3's NatureCNN for normalize_images=True on float images; EquiCnnPolicy "
