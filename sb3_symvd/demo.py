@@ -12,6 +12,7 @@ student's training episodes beat it. The same run is one cell of
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import inspect
 from pathlib import Path
 
@@ -45,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
         }
     )
     (spec,) = plan_runs("demo", [args.task], [args.seed], preset, args.out, configs=[args.config])
+    spec = dataclasses.replace(spec, run_dir=str(Path(args.out) / "run"))  # one run: no sweep folder tree
     print(f"Training {args.config} on {args.task} for {args.steps} steps (CPU preset, {spec.run_dir}) ...", flush=True)
     summary = run_one(spec)
     frame = collect([spec])
