@@ -7,8 +7,8 @@ of this package take ``a = [p, dx, dy, dz, dtheta]`` in [-1, 1] (the mapping's `
 :data:`~sb3_symvd.symmetry.BULLETARM_LAYOUT`: its planar pair, its yaw and its ``"p"`` and ``"dz"`` components are
 where they are written; other components stay 0): ``dx, dy, dz`` are world-frame translations as a
 fraction of ``translation_scale`` metres (0.05 m by default), ``dtheta`` is a yaw step as a fraction of
-``rotation_scale`` radians (pi/4 by default, the envs' ``dtheta_scale``: the paper's and BulletArm's 45 degrees), and ``p`` is the gripper opening mapped from [0, 1] to [-1, 1]
-(``p = 1`` open, ``p = -1`` closed).
+``rotation_scale`` radians (pi/4 by default, the envs' ``dtheta_scale``: the paper's and BulletArm's 45 degrees),
+and ``p`` is the gripper opening mapped from [0, 1] to [-1, 1] (``p = 1`` open, ``p = -1`` closed).
 
 ``VLAActionMapping`` does, in this order:
 
