@@ -69,7 +69,8 @@ def test_vla_mapping_writes_each_component_where_the_layout_says():
     mapping = VLAActionMapping(layout=PERMUTED)
     # VLA [x, y, z, roll, pitch, yaw, gripper]: 1 cm x, -2 cm y, 3 cm z, yaw pi/16, gripper open
     env_action = mapping.to_env(np.array([0.01, -0.02, 0.03, 0.0, 0.0, np.pi / 16, 1.0]))
-    np.testing.assert_allclose(env_action, [0.6, 0.5, 1.0, -0.4, 0.2], atol=1e-6)  # [dz, dtheta, p, dy, dx]
+    # [dz, dtheta, p, dy, dx]; dtheta: pi/16 of the default pi/4 yaw step
+    np.testing.assert_allclose(env_action, [0.6, 0.25, 1.0, -0.4, 0.2], atol=1e-6)
     np.testing.assert_allclose(mapping.to_env(mapping.to_vla(env_action)), env_action, atol=1e-6)
     assert VLAActionMapping(**mapping.to_dict()) == mapping
 

@@ -305,3 +305,10 @@ def test_symvd_beats_naive_distillation_of_a_symmetry_breaking_teacher():
     naive = np.array([r for r, _ in results["naive"]])
     assert symvd.mean() > naive.mean()
     assert symvd.mean() > np.mean([t for _, t in results["symvd"]])  # the student surpasses its teacher
+
+
+def test_policy_kwargs_passed_in_are_not_mutated():
+    """SB3 writes ``use_sde`` into ``policy_kwargs``; a shared preset dict passed in must stay as it was."""
+    preset = dict(net_arch=[8])
+    SymVDSAC("MlpPolicy", _env(), policy_kwargs=preset, distill="none")
+    assert preset == dict(net_arch=[8])

@@ -166,7 +166,7 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
             use_sde_at_warmup=use_sde_at_warmup,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
+            policy_kwargs=None if policy_kwargs is None else dict(policy_kwargs),  # SB3 writes use_sde into it
             verbose=verbose,
             seed=seed,
             device=device,
