@@ -77,16 +77,16 @@ def _biased_planner(bias_scale: float) -> dict[str, Any]:
 
 
 #: Every task: paper teacher rewards from the paper's Appendix table. Calibrated teachers: ``ImperfectTeacher`` with
-#: an orientation bias, ``bias_scale`` found by ``sb3_symvd.teachers.calibrate`` for ~0.4 with 50-step episodes
-#: (measured with ``sb3_symvd.teachers.evaluate_teacher`` over 50 seeded episodes, see the README). Calibrate the
+#: an orientation bias, ``bias_scale`` found by ``sb3_symvd.teachers.calibrate`` for ~0.4 on the default settings
+#: (400 seeded episodes; re-measured on 100 fresh seeds, see the README's "Measured teachers"). Calibrate the
 #: other tasks the same way and put their spec here.
 TASK_TABLE: dict[str, Task] = {
     task.name: task
     for task in (
-        Task("BlockPulling", "sb3_symvd.envs.block_pulling:BlockPullingEnv", 0.287, _biased_planner(0.7)),
+        Task("BlockPulling", "sb3_symvd.envs.block_pulling:BlockPullingEnv", 0.287, _biased_planner(0.515625)),
         Task("DrawerOpening", "sb3_symvd.envs.drawer_opening:DrawerOpeningEnv", 0.441),
         Task("BlockStacking", "sb3_symvd.envs.block_stacking:BlockStackingEnv", 0.660),
-        Task("BlockReaching", "sb3_symvd.envs.block_reaching:BlockReachingEnv", 0.460, _biased_planner(2.55)),
+        Task("BlockReaching", "sb3_symvd.envs.block_reaching:BlockReachingEnv", 0.460, _biased_planner(2.75)),
         Task("BlockPushing", "sb3_symvd.envs.block_pushing:BlockPushingEnv", 0.475),
         Task("BlockInBowl", "sb3_symvd.envs.block_in_bowl:BlockInBowlEnv", 0.514),
         Task("ObjectPicking", "sb3_symvd.envs.object_picking:ObjectPickingEnv", 0.493),
