@@ -66,7 +66,7 @@ symvd/BlockPulling-v0:
   teacher:
     bias: [0.0, 1.0]
     bias_mode: orientation
-    bias_scale: 0.7
+    bias_scale: 0.515625
     kind: imperfect_planner
   train_freq: 1
 symvd/BlockPushing-v0:
@@ -134,7 +134,7 @@ symvd/BlockReaching-v0:
   teacher:
     bias: [0.0, 1.0]
     bias_mode: orientation
-    bias_scale: 2.55
+    bias_scale: 2.75
     kind: imperfect_planner
   train_freq: 1
 symvd/BlockStacking-v0:
