@@ -127,6 +127,15 @@ def _checked_spec(
     return channels, spec
 
 
+def _conv_stack(convs: list[nn.Module], spec: list[LayerSpec]) -> list[nn.Module]:
+    """Each layer of ``spec`` as its convolution, a ReLU and, where the spec says so, a 2x2 max-pool (the layer
+    order both encoders share, so their state-dict keys follow the spec)."""
+    layers: list[nn.Module] = []
+    for conv, (*_, pool) in zip(convs, spec):
+        layers += [conv, nn.ReLU(inplace=True)] + ([nn.MaxPool2d(2)] if pool else [])
+    return layers
+
+
 class EquiCnnExtractor(BaseFeaturesExtractor):
     """C4-equivariant image encoder: ``(B, C, S, S)`` -> ``(B, 4 * n_hidden)`` regular features (field-major).
 
@@ -150,18 +159,9 @@ class EquiCnnExtractor(BaseFeaturesExtractor):
         super().__init__(observation_space, features_dim=N_ROT * spec[-1][0])
         self.n_fields = spec[-1][0]
         self.channels_last = channels_last
-        layers: list[nn.Module] = []
-        in_fields = None
-        for fields, kernel, stride, padding, pool in spec:
-            if in_fields is None:
-                layers.append(LiftingConv(channels, fields, kernel, stride, padding))
-            else:
-                layers.append(GroupConv(in_fields, fields, kernel, stride, padding))
-            layers.append(nn.ReLU(inplace=True))
-            if pool:
-                layers.append(nn.MaxPool2d(2))
-            in_fields = fields
-        self.cnn = nn.Sequential(*layers)
+        convs = [LiftingConv(channels, *spec[0][:4])]
+        convs += [GroupConv(prev[0], *layer[:4]) for prev, layer in zip(spec, spec[1:])]
+        self.cnn = nn.Sequential(*_conv_stack(convs, spec))
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         if self.channels_last:
@@ -191,15 +191,9 @@ class PlainCnnExtractor(BaseFeaturesExtractor):
     ):
         channels, spec = _checked_spec(observation_space, encoder, n_hidden, features_dim)
         super().__init__(observation_space, features_dim=N_ROT * spec[-1][0])
-        layers: list[nn.Module] = []
-        in_channels = channels
-        for fields, kernel, stride, padding, pool in spec:
-            layers += [nn.Conv2d(in_channels, N_ROT * fields, kernel, stride, padding), nn.ReLU(inplace=True)]
-            if pool:
-                layers.append(nn.MaxPool2d(2))
-            in_channels = N_ROT * fields
-        layers.append(nn.Flatten())
-        self.cnn = nn.Sequential(*layers)
+        widths = [channels] + [N_ROT * layer[0] for layer in spec]
+        convs = [nn.Conv2d(w_in, w_out, *layer[1:4]) for w_in, w_out, layer in zip(widths, widths[1:], spec)]
+        self.cnn = nn.Sequential(*_conv_stack(convs, spec), nn.Flatten())
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         return self.cnn(observations)
