@@ -238,6 +238,9 @@ def test_configuration_errors():
     assert _model("MlpPolicy", distill="symmetric", distill_mask=[1, 0, 0, 1, 1])._mask.tolist() == [1, 0, 0, 1, 1]
     with pytest.raises(ValueError, match="distill mask"):
         _model("MlpPolicy", distill="symmetric", distill_mask=[1, 0, 1])
+    for mode in ("naive", "orbit", "none"):
+        with pytest.raises(ValueError, match=f"distill_mask selects .* distill='{mode}'"):
+            _model("MlpPolicy", distill=mode, distill_mask=[1, 0, 0, 1, 1])
     with pytest.raises(ValueError, match="outside the episode-return range"):
         _model(target_reward=2.0)
     with pytest.raises(ValueError, match="distill must be one of"):

@@ -66,7 +66,8 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         envs (one warning). A spec is saved with the model and resolved again by ``load``; an instance is not (pass
         ``teacher=`` to ``load``).
     :param distill: ``"symmetric"``, ``"naive"``, ``"orbit"`` or ``"none"``.
-    :param distill_mask: explicit per-dim mask (list of 0/1) overriding the group's invariant mask.
+    :param distill_mask: explicit per-dim mask (list of 0/1) overriding the group's invariant mask; only with
+        ``distill="symmetric"`` (an error otherwise).
     :param lambda_schedule: ``"pd"`` (the PD controller) or ``"constant"`` (``lambda = lambda_init``).
     :param lambda_init: ``lambda_0``. :param lambda_max: upper clip of lambda.
     :param kp: PD proportional gain per measurement, a fraction of ``lambda_max`` per unit of reward; positive = the
@@ -139,6 +140,12 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     ):
         if distill not in DISTILL_MODES:
             raise ValueError(f"distill must be one of {DISTILL_MODES}, got {distill!r}")
+        if distill_mask is not None and distill != "symmetric":
+            # naive/orbit distil every dim and none distils nothing: a mask there would be silently ignored
+            raise ValueError(
+                f"distill_mask selects the dims of distill='symmetric', but distill={distill!r}: drop distill_mask, "
+                "or use distill='symmetric'"
+            )
         if lambda_schedule not in LAMBDA_SCHEDULES:
             raise ValueError(f"lambda_schedule must be one of {LAMBDA_SCHEDULES}, got {lambda_schedule!r}")
         self._init_teaching(teacher, n_demo_episodes)
