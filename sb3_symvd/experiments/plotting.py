@@ -1,8 +1,10 @@
 """Figures and tables like the paper's, from the tidy CSV of a sweep (:data:`RESULT_COLUMNS`).
 
 * :func:`plot_curves`: evaluation reward vs env steps, mean ± standard error over seeds, the teacher's average reward
-  as a dashed line, one panel per task; under each, the distillation weight lambda of the distilling configurations.
-* :func:`plot_aggregate`: IQM over all tasks and seeds vs steps, with a 95% stratified bootstrap band.
+  as a dashed line, one panel per task (rows of :data:`PANELS_PER_ROW`, the paper's task order); under each, the
+  distillation weight lambda of the distilling configurations.
+* :func:`plot_aggregate`: IQM over all tasks and seeds vs steps, with a 95% stratified bootstrap band (the plain mean,
+  and labelled so, below ``stats.MIN_RUNS_FOR_IQM`` runs).
 * :func:`results_table`: final reward per configuration and task (mean ± s.e.), the teacher, and the IQM.
 """
 
@@ -18,12 +20,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from sb3_symvd.experiments.configs import CONFIGURATIONS  # noqa: E402
-from sb3_symvd.experiments.stats import mean_se_text, standard_error, stratified_bootstrap_ci  # noqa: E402
+from sb3_symvd.experiments.configs import CONFIGURATIONS, TASKS  # noqa: E402
+from sb3_symvd.experiments.stats import aggregate, mean_se_text, standard_error  # noqa: E402
 
 REQUIRED = ("config", "task", "seed", "step", "eval_reward")
 COLORS = {"sac": "tab:gray", "naive": "tab:blue", "symvd": "tab:red", "naive_equi": "tab:green"}
 COLORS["naive_constant"] = "tab:purple"
+#: Task panels per row of :func:`plot_curves`: seven tasks make two rows of four, the legend in the eighth cell.
+PANELS_PER_ROW = 4
 
 
 def load_results(path: str | Path) -> pd.DataFrame:
@@ -44,6 +48,12 @@ def label(config: str) -> str:
 def _ordered(values) -> list[str]:
     known = [c for c in CONFIGURATIONS if c in set(values)]
     return known + sorted(set(values) - set(known))
+
+
+def task_order(tasks) -> list[str]:
+    """The package's tasks in the paper's order (``sb3_symvd.envs.TASK_TABLE``), then any others sorted."""
+    known = [t for t in TASKS if t in set(tasks)]
+    return known + sorted(set(tasks) - set(known))
 
 
 def curve_summary(frame: pd.DataFrame, column: str = "eval_reward") -> pd.DataFrame:
@@ -72,60 +82,91 @@ def teacher_rewards(frame: pd.DataFrame) -> dict[str, float]:
     return per_run.groupby("task").mean().to_dict()
 
 
-def plot_curves(frame: pd.DataFrame, path: str | Path, title: str | None = None) -> Path:
-    """One column per task: evaluation reward (mean ± s.e. over seeds per configuration, teacher reward dashed)
-    and, under it when the frame has a ``lambda`` column with values, the distillation weight at each evaluation
-    (mean ± s.e.). Writes a PNG."""
+def plot_curves(
+    frame: pd.DataFrame, path: str | Path, title: str | None = None, panels_per_row: int = PANELS_PER_ROW
+) -> Path:
+    """One panel per task, ``panels_per_row`` to a row: evaluation reward (mean ± s.e. over seeds per configuration,
+    teacher reward dashed) and, under it when the frame has a ``lambda`` column with values, the distillation weight
+    at each evaluation (mean ± s.e.). The legend takes the first empty cell, or goes below. Writes a PNG."""
     summary = curve_summary(frame)
     lambdas = curve_summary(frame, "lambda") if "lambda" in frame.columns else pd.DataFrame()
     teachers = teacher_rewards(frame)
-    tasks = sorted(summary["task"].unique())
-    n_rows = 1 if lambdas.empty else 2
+    tasks = task_order(summary["task"].unique())
+    n_cols = min(len(tasks), panels_per_row)
+    n_grid_rows = math.ceil(len(tasks) / n_cols)
+    per_task = 1 if lambdas.empty else 2  # axes rows per task: reward (and lambda)
     fig, axes = plt.subplots(
-        n_rows,
-        len(tasks),
-        figsize=(4.2 * len(tasks), 3.4 + 1.8 * (n_rows - 1)),
+        n_grid_rows * per_task,
+        n_cols,
+        figsize=(4.2 * n_cols, (3.4 + 1.8 * (per_task - 1)) * n_grid_rows),
         squeeze=False,
-        sharex="col",
-        gridspec_kw={"height_ratios": [2, 1][:n_rows]},
+        gridspec_kw={"height_ratios": [2, 1][:per_task] * n_grid_rows},
     )
-    for ax, task in zip(axes[0], tasks):
+    reward_axes = [axes[(i // n_cols) * per_task][i % n_cols] for i in range(len(tasks))]
+    for ax, task in zip(reward_axes, tasks):
         _plot_mean_se(ax, summary, task)
         if task in teachers and not math.isnan(teachers[task]):
             ax.axhline(teachers[task], color="black", linestyle="--", linewidth=1, label="teacher")
         ax.set_title(task.replace("_", " "))
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("evaluation reward")
+    for row in range(n_grid_rows):
+        axes[row * per_task][0].set_ylabel("evaluation reward")
+    bottom_axes = reward_axes
     if not lambdas.empty:
         top = max(1.0, float(lambdas["mean"].max()))
-        for ax, task in zip(axes[1], tasks):
+        bottom_axes = [axes[(i // n_cols) * per_task + 1][i % n_cols] for i in range(len(tasks))]
+        for ax, reward_ax, task in zip(bottom_axes, reward_axes, tasks):
+            ax.sharex(reward_ax)
             _plot_mean_se(ax, lambdas, task)
             ax.set_ylim(-0.05 * top, 1.05 * top)
             ax.grid(alpha=0.3)
-        axes[1][0].set_ylabel("lambda")
-    for ax in axes[-1]:
+        for row in range(n_grid_rows):
+            axes[row * per_task + 1][0].set_ylabel("lambda")
+    for ax in bottom_axes:
         ax.set_xlabel("env steps")
-    handles, labels = axes[0][-1].get_legend_handles_labels()
-    for ax in axes[0][:-1]:
+    handles, labels = [], []
+    for ax in reward_axes:
         for handle, text in zip(*ax.get_legend_handles_labels()):
             if text not in labels:
                 handles.append(handle)
                 labels.append(text)
-    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8, bbox_to_anchor=(0.5, -0.02))
+    empty_cells = [
+        axes[(i // n_cols) * per_task + r][i % n_cols]
+        for i in range(len(tasks), n_cols * n_grid_rows)
+        for r in range(per_task)
+    ]
+    for ax in empty_cells:
+        ax.axis("off")
+    if empty_cells:
+        empty_cells[0].legend(handles, labels, loc="upper left", fontsize=8, frameon=False)
+    else:
+        fig.legend(
+            handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8, bbox_to_anchor=(0.5, -0.02)
+        )
     if title:
         fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.tight_layout(rect=(0, 0 if empty_cells else 0.1, 1, 1))
     return _save(fig, path)
 
 
 def aggregate_iqm(frame: pd.DataFrame, n_resamples: int = 2000) -> pd.DataFrame:
-    """Per config and step: IQM over all (task, seed) runs and its 95% stratified-bootstrap CI (strata = tasks)."""
+    """Per config and step: IQM over all (task, seed) runs and its 95% stratified-bootstrap CI (strata = tasks);
+    ``statistic`` is ``"IQM"``, or ``"mean"`` where fewer than ``stats.MIN_RUNS_FOR_IQM`` runs leave nothing to trim."""
     rows = []
     for (config, step), part in frame.groupby(["config", "step"]):
-        strata = [group["eval_reward"].to_numpy() for _, group in part.groupby("task")]
-        point, low, high = stratified_bootstrap_ci(strata, n_resamples=n_resamples)
-        rows.append({"config": config, "step": step, "iqm": point, "ci_low": low, "ci_high": high, "runs": len(part)})
+        result = aggregate([group["eval_reward"].to_numpy() for _, group in part.groupby("task")], n_resamples)
+        rows.append(
+            {
+                "config": config,
+                "step": step,
+                "iqm": result.point,
+                "ci_low": result.low,
+                "ci_high": result.high,
+                "runs": result.n_runs,
+                "statistic": result.statistic,
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -139,11 +180,14 @@ def plot_aggregate(frame: pd.DataFrame, path: str | Path, title: str | None = No
         ax.plot(part["step"], part["iqm"], color=color, label=label(config))
         ax.fill_between(part["step"], part["ci_low"], part["ci_high"], color=color, alpha=0.2)
     ax.set_xlabel("env steps")
-    ax.set_ylabel("IQM evaluation reward (95% CI)")
+    statistics = sorted(set(aggregate["statistic"]))
+    ax.set_ylabel(f"{' / '.join(statistics)} evaluation reward (95% CI)")
     ax.set_ylim(-0.05, 1.05)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title(title or f"IQM over {frame['task'].nunique()} task(s)")
+    low, high = int(aggregate["runs"].min()), int(aggregate["runs"].max())
+    runs = str(low) if low == high else f"{low}-{high}"
+    ax.set_title(title or f"{' / '.join(statistics)} over {frame['task'].nunique()} task(s), {runs} runs")
     fig.tight_layout()
     return _save(fig, path)
 
@@ -156,9 +200,10 @@ def final_rows(frame: pd.DataFrame) -> pd.DataFrame:
 
 def results_table(frame: pd.DataFrame) -> str:
     """A Markdown table: per configuration, final reward per task (mean ± s.e. over seeds), IQM [95% CI] over all
-    tasks, the median training wall-clock per run; a teacher row from the measured teacher rewards."""
+    tasks (the cell names the statistic: the mean below ``stats.MIN_RUNS_FOR_IQM`` runs), the median training
+    wall-clock per run; a teacher row from the measured teacher rewards."""
     last = final_rows(frame)
-    tasks = sorted(last["task"].unique())
+    tasks = task_order(last["task"].unique())
     header = ["configuration", *[t.replace("_", " ") for t in tasks], "IQM [95% CI]", "steps", "wall-clock/run"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for config in _ordered(last["config"]):
@@ -167,9 +212,7 @@ def results_table(frame: pd.DataFrame) -> str:
         for task in tasks:
             values = part[part.task == task]["eval_reward"].to_numpy()
             cells.append(mean_se_text(values))
-        strata = [g["eval_reward"].to_numpy() for _, g in part.groupby("task")]
-        point, low, high = stratified_bootstrap_ci(strata)
-        cells.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
+        cells.append(aggregate([g["eval_reward"].to_numpy() for _, g in part.groupby("task")]).text())
         cells.append(f"{int(part['step'].median())}")
         cells.append(f"{part['wall_clock'].median() / 60:.1f} min" if "wall_clock" in part else "–")
         lines.append("| " + " | ".join(cells) + " |")

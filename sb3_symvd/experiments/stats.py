@@ -1,13 +1,22 @@
-"""Aggregate statistics of learning curves: standard error over seeds, IQM with stratified bootstrap CIs.
+"""Small-sample statistics of learning curves: mean ± standard error over seeds, and the IQM with stratified
+bootstrap confidence intervals (Agarwal et al. 2021, "Deep RL at the edge of the statistical precipice").
 
-The IQM (interquartile mean: the mean of the middle 50% of scores) and its stratified bootstrap follow Agarwal et al.
-(2021, "Deep RL at the edge of the statistical precipice"). They are implemented here in numpy rather than via
-``rliable``, whose dependencies (``arch``, ``scipy``, ``seaborn``, ``absl-py``) are more than these few lines need.
+The interquartile mean (IQM) sorts the ``n`` scores and averages the middle ones after dropping ``floor(n / 4)`` at
+each end (``scipy.stats.trim_mean(scores, 0.25)``, as ``rliable.metrics.aggregate_iqm``). Below
+:data:`MIN_RUNS_FOR_IQM` scores that drops nothing: the "IQM" of 3 seeds *is* their mean, and :class:`Aggregate`
+reports it under that name. ``rliable`` itself is not used: its release pins ``arch < 8``, and ``arch`` 7 fails to
+import with pandas 3 (measured here: ``TypeError: deprecate_kwarg()`` on ``import rliable.library``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
 import numpy as np
+
+#: The fewest scores from which the IQM trims anything (``floor(n / 4) >= 1``).
+MIN_RUNS_FOR_IQM = 4
 
 
 def standard_error(values: np.ndarray) -> float:
@@ -29,7 +38,7 @@ def mean_se_text(values: np.ndarray, digits: int = 2) -> str:
 
 def iqm(values: np.ndarray, axis: int | None = None) -> float | np.ndarray:
     """Interquartile mean of all ``values``, or along ``axis``: sort, drop ``floor(n / 4)`` scores at each end, average
-    the rest (the same cut as ``scipy.stats.trim_mean(values, 0.25)``)."""
+    the rest (the plain mean when ``n < 4``)."""
     values = np.asarray(values, dtype=float)
     if values.size == 0:
         raise ValueError("iqm of an empty set of scores")
@@ -42,15 +51,15 @@ def iqm(values: np.ndarray, axis: int | None = None) -> float | np.ndarray:
 
 
 def stratified_bootstrap_ci(
-    scores_per_task: list[np.ndarray],
-    statistic=iqm,
+    scores_per_task: Sequence[np.ndarray],
+    statistic: Callable[..., float | np.ndarray] = iqm,
     n_resamples: int = 2000,
     confidence: float = 0.95,
     seed: int = 0,
 ) -> tuple[float, float, float]:
     """(point estimate, lower, upper) of ``statistic`` (called as ``statistic(scores)`` and
-    ``statistic(resamples, axis=1)``) over all runs, resampling runs with replacement *within* each
-    task (the strata), so every resample keeps each task's number of runs.
+    ``statistic(resamples, axis=1)``) over all runs: runs are resampled with replacement *within* each task (the
+    strata), so every resample keeps each task's number of runs; the interval is the percentile interval.
 
     :param scores_per_task: one 1-D array of run scores (one per seed) per task.
     """
@@ -65,4 +74,34 @@ def stratified_bootstrap_ci(
     values = statistic(resampled, axis=1)
     alpha = (1.0 - confidence) / 2.0
     low, high = np.quantile(values, [alpha, 1.0 - alpha])
-    return point, float(low), float(high)
+    return float(point), float(low), float(high)
+
+
+@dataclass(frozen=True)
+class Aggregate:
+    """The IQM over ``n_runs`` pooled runs with its stratified-bootstrap interval; :attr:`statistic` says whether it
+    is an IQM or, below :data:`MIN_RUNS_FOR_IQM` runs, the plain mean."""
+
+    point: float
+    low: float
+    high: float
+    n_runs: int
+    confidence: float = 0.95
+
+    @property
+    def statistic(self) -> str:
+        return "IQM" if self.n_runs >= MIN_RUNS_FOR_IQM else "mean"
+
+    def text(self, digits: int = 2) -> str:
+        """``"0.52 [0.31, 0.70] (IQM, 21 runs)"`` or ``"0.77 [0.60, 0.90] (mean: 3 runs < 4, nothing to trim)"``."""
+        estimate = f"{self.point:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}]"
+        if self.statistic == "IQM":
+            return f"{estimate} (IQM, {self.n_runs} runs)"
+        return f"{estimate} (mean: {self.n_runs} runs < {MIN_RUNS_FOR_IQM}, nothing to trim)"
+
+
+def aggregate(scores_per_task: Sequence[np.ndarray], n_resamples: int = 2000, confidence: float = 0.95) -> Aggregate:
+    """IQM of the pooled runs of every task, with its ``confidence`` stratified-bootstrap interval (strata = tasks)."""
+    point, low, high = stratified_bootstrap_ci(scores_per_task, n_resamples=n_resamples, confidence=confidence)
+    n_runs = sum(np.asarray(s).size for s in scores_per_task)
+    return Aggregate(point, low, high, n_runs, confidence)
