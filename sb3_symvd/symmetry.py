@@ -27,16 +27,28 @@ Orbit targets (``distill="orbit"``)
     turned back into the frame of ``s`` and averaged (:meth:`SymmetryGroup.orbit_observations`,
     :meth:`SymmetryGroup.orbit_average`). It is equivariant for any teacher and equals ``a_T`` for an equivariant one.
 
-Regular feature fields (equivariant networks)
-    Field-major channels: channel ``n_rot * f + r`` is rotation ``r`` of field ``f``. The generator acts on
-    a regular field by turning its spatial map and shifting ``r -> r + 1`` (e2cnn's ``regular_repr``).
-    A standard-representation field is a channel pair ``(u, v) = (2f, 2f + 1)`` transformed like
-    ``(dx, dy)``.
+Group law
+    ``g = (r, s)`` is ``R^r F^s`` (``F`` the reflection, ``R`` the rotation by ``360/k`` degrees), so
+    ``(r1, s1)(r2, s2) = (r1 + (-1)^s1 r2 mod k, s1 xor s2)`` (:meth:`SymmetryGroup.compose`): ``F R F = R^-1``.
+    ``L_g`` and ``R_g`` are representations for this law (``L_a L_b = L_ab``, ``R_a R_b = R_ab``).
+
+Representations of the equivariant networks
+    * *regular* feature fields, field-major: channel ``|G| * f + i`` is element ``i`` (:meth:`SymmetryGroup.index`,
+      the :attr:`~SymmetryGroup.elements` order) of field ``f``. ``g`` acts by ``L_g`` on every map and permutes the
+      elements, ``out[h] = in[g^-1 h]`` (:meth:`SymmetryGroup.regular_permutation`); for ``C_k`` this shifts
+      ``r -> r + g`` (e2cnn's ``regular_repr``).
+    * *standard* fields: a channel pair ``(u, v) = (2f, 2f + 1)`` transformed like ``(dx, dy)``
+      (:meth:`SymmetryGroup.planar_matrix`).
+    * *sign* (pseudo-scalar) fields, e.g. ``dtheta`` under ``D_k``: multiplied by ``-1`` under a reflection
+      (:meth:`SymmetryGroup.sign`, :attr:`SymmetryGroup.pseudo_scalars`); *trivial* ones do not change.
+    Exact on the pixel grid only for rotations by multiples of 90 degrees (:attr:`SymmetryGroup.exact_on_grid`):
+    ``C8``'s eighth turns resample images (and filters) bilinearly.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -130,6 +142,14 @@ class SymmetryGroup:
         self.reflections = reflections
         self.layout = layout
 
+    @classmethod
+    def from_name(cls, name: str, layout: ActionLayout = BULLETARM_LAYOUT) -> SymmetryGroup:
+        """The group ``"C<k>"`` (rotations) or ``"D<k>"`` (rotations and reflections) on ``layout``."""
+        match = re.fullmatch(r"([CD])([1-9][0-9]*)", name) if isinstance(name, str) else None
+        if match is None:
+            raise ValueError(f"a group name is 'C<k>' or 'D<k>' (e.g. 'C4', 'D4', 'C8'), got {name!r}")
+        return cls(int(match.group(2)), reflections=match.group(1) == "D", layout=layout)
+
     @property
     def name(self) -> str:
         return f"{'D' if self.reflections else 'C'}{self.n_rotations}"
@@ -151,20 +171,62 @@ class SymmetryGroup:
         """Rotation angle of ``g`` in radians (counter-clockwise seen from +z)."""
         return 2.0 * math.pi * g.rotation / self.n_rotations
 
+    def quarter_turns(self, g: GroupElement) -> int | None:
+        """The rotation of ``g`` in quarter turns (``0..3``), or ``None`` when it is not a multiple of 90 degrees."""
+        quarter_turns, remainder = divmod(4 * g.rotation, self.n_rotations)
+        return quarter_turns % 4 if remainder == 0 else None
+
+    @property
+    def exact_on_grid(self) -> bool:
+        """Whether every ``L_g`` is a pixel permutation (rotations by multiples of 90 degrees only)."""
+        return all(self.quarter_turns(g) is not None for g in self.elements)
+
+    # ------------------------------------------------------------------------------------------- group law
+    def index(self, g: GroupElement) -> int:
+        """Position of ``g`` in :attr:`elements` (and in a regular field): ``reflection * k + rotation``."""
+        if not 0 <= g.rotation < self.n_rotations or g.reflection not in ((0, 1) if self.reflections else (0,)):
+            raise ValueError(f"{g} is not an element of {self.name}")
+        return g.reflection * self.n_rotations + g.rotation
+
+    def compose(self, a: GroupElement, b: GroupElement) -> GroupElement:
+        """The product ``a b`` (apply ``b`` first): ``(r1 + (-1)^s1 r2, s1 xor s2)``."""
+        rotation = a.rotation - b.rotation if a.reflection else a.rotation + b.rotation
+        return GroupElement(rotation % self.n_rotations, a.reflection ^ b.reflection)
+
+    def inverse(self, g: GroupElement) -> GroupElement:
+        """``g^-1``: a rotation turns back, a reflection ``R^r F`` is its own inverse."""
+        return g if g.reflection else GroupElement(-g.rotation % self.n_rotations)
+
+    def regular_permutation(self, g: GroupElement) -> list[int]:
+        """``p`` with ``(g . f)[h] = f[p[h]]`` on a regular field, i.e. ``p[index(h)] = index(g^-1 h)``."""
+        g_inv = self.inverse(g)
+        return [self.index(self.compose(g_inv, h)) for h in self.elements]
+
     # ----------------------------------------------------------------------------------------- actions
+    def planar_matrix(self, g: GroupElement) -> np.ndarray:
+        """The ``(2, 2)`` matrix of ``g`` on ``(dx, dy)`` (the standard representation): rotate after the reflection
+        ``dy -> -dy``; exact zeros and ones for quarter turns."""
+        c, s = math.cos(self.angle(g)), math.sin(self.angle(g))
+        planar = np.array([[c, -s], [s, c]]) @ (np.diag([1.0, -1.0]) if g.reflection else np.eye(2))
+        planar[np.abs(planar) < 1e-12] = 0.0
+        return planar
+
+    def sign(self, g: GroupElement) -> float:
+        """``g`` on a pseudo-scalar such as the yaw (the sign representation): ``-1`` for a reflection, else ``1``."""
+        return -1.0 if g.reflection else 1.0
+
+    @property
+    def pseudo_scalars(self) -> tuple[int, ...]:
+        """The action components that flip sign under reflections (the yaw under ``D_k``; none under ``C_k``)."""
+        return (self.layout.yaw,) if self.reflections and self.layout.yaw is not None else ()
+
     def action_matrix(self, g: GroupElement) -> np.ndarray:
         """The matrix ``R_g`` of shape ``(d, d)`` acting on column action vectors."""
-        d = self.layout.dim
-        mat = np.eye(d)
+        mat = np.eye(self.layout.dim)
         ix, iy = self.layout.planar
-        c, s = math.cos(self.angle(g)), math.sin(self.angle(g))
-        rot = np.array([[c, -s], [s, c]])
-        flip = np.diag([1.0, -1.0]) if g.reflection else np.eye(2)
-        planar = rot @ flip
-        planar[np.abs(planar) < 1e-12] = 0.0
-        mat[np.ix_([ix, iy], [ix, iy])] = planar
-        if g.reflection and self.layout.yaw is not None:
-            mat[self.layout.yaw, self.layout.yaw] = -1.0
+        mat[np.ix_([ix, iy], [ix, iy])] = self.planar_matrix(g)
+        for i in self.pseudo_scalars:
+            mat[i, i] = self.sign(g)
         return mat
 
     def transform_action(self, action: np.ndarray | th.Tensor, g: GroupElement) -> np.ndarray | th.Tensor:
@@ -205,9 +267,9 @@ class SymmetryGroup:
         Exact (a pixel permutation) for multiples of 90 degrees; bilinear resampling otherwise.
         """
         out = th.flip(obs, dims=(-1,)) if g.reflection else obs
-        quarter_turns, remainder = divmod(4 * g.rotation, self.n_rotations)
-        if remainder == 0:
-            return th.rot90(out, quarter_turns % 4, dims=(-2, -1))
+        quarter_turns = self.quarter_turns(g)
+        if quarter_turns is not None:
+            return th.rot90(out, quarter_turns, dims=(-2, -1))
         return _rotate_bilinear(out, self.angle(g))
 
     def orbit_observations(self, obs: th.Tensor) -> th.Tensor:
@@ -216,13 +278,14 @@ class SymmetryGroup:
         return th.stack([self.transform_image(obs, g) for g in self.elements])
 
     def transform_regular(self, features: th.Tensor, g: GroupElement) -> th.Tensor:
-        """Act on regular fields ``(B, n_rot*F, H, W)`` of the rotation subgroup: turn each map by ``g``
-        and shift the rotation index ``r -> r + g``. Only defined for rotations that are multiples of 90 degrees."""
-        if g.reflection:
-            raise ValueError("transform_regular is defined for the rotation subgroup only")
+        """``g`` on regular fields ``(B, |G| F, H, W)``: ``L_g`` on every map, elements permuted
+        ``out[h] = in[g^-1 h]`` (for a rotation of ``C_k``: the rotation index shifts ``r -> r + g``)."""
         batch, channels, height, width = features.shape
-        fields = features.reshape(batch, channels // self.n_rotations, self.n_rotations, height, width)
-        fields = th.roll(self.transform_image(fields, g), shifts=g.rotation, dims=2)
+        if channels % self.order:
+            raise ValueError(f"{self.name} regular fields need a multiple of {self.order} channels, got {channels}")
+        fields = features.reshape(batch, channels // self.order, self.order, height, width)
+        permutation = th.tensor(self.regular_permutation(g), device=features.device)
+        fields = self.transform_image(fields, g).index_select(2, permutation)
         return fields.reshape(batch, channels, height, width)
 
 
