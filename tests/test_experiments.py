@@ -9,12 +9,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from matplotlib import pyplot as plt
 from toy_env import ToyReachGraspEnv
 
 from sb3_symvd.experiments import RESULT_COLUMNS, collect, get_preset, plan_runs, sweep
 from sb3_symvd.experiments.cli import main, parse_overrides
-from sb3_symvd.experiments.plotting import load_results, results_table
-from sb3_symvd.experiments.stats import iqm, mean_se_text, standard_error, stratified_bootstrap_ci
+from sb3_symvd.experiments.configs import TASKS
+from sb3_symvd.experiments.plotting import curve_summary, load_results, plot_curves, results_table, task_order
+from sb3_symvd.experiments.stats import aggregate, iqm, mean_se_text, standard_error, stratified_bootstrap_ci
 
 TOY = "toy_env:ToyReachGraspEnv"
 
@@ -196,6 +198,8 @@ def test_load_results_names_missing_columns(tmp_path):
 def test_iqm_and_stratified_bootstrap():
     assert iqm(np.arange(8.0)) == pytest.approx(3.5)  # mean of 2, 3, 4, 5
     assert iqm(np.array([0.0, 1.0, 1.0, 1.0, 100.0])) == pytest.approx(1.0)  # outliers trimmed
+    assert iqm(np.array([0.0, 0.0, 1.0, 10.0])) == pytest.approx(0.5)  # n = 4: one cut at each end
+    assert iqm(np.array([0.0, 1.0, 5.0])) == pytest.approx(2.0)  # n = 3: nothing to cut, the mean
     point, low, high = stratified_bootstrap_ci([np.full(5, 0.2), np.full(5, 0.8)])
     assert point == low == high == pytest.approx(0.5)  # within-task resampling of constant tasks cannot move it
     rng = np.random.default_rng(1)
@@ -204,6 +208,46 @@ def test_iqm_and_stratified_bootstrap():
     with pytest.raises(ValueError, match="every task"):
         stratified_bootstrap_ci([np.array([])])
     assert standard_error(np.array([1.0])) == 0.0
+    assert standard_error(np.array([1.0, 2.0, 3.0])) == pytest.approx(1.0 / np.sqrt(3.0))  # sd 1, n 3
+
+
+def test_stratified_bootstrap_by_hand():
+    """Task A = (0, 1), task B = (2, 2): a resample of A is (0, 0) with probability 1/4, else it holds a 1. Pooled and
+    sorted, [min_A, max_A, 2, 2] trims one score at each end, so the IQM is (max_A + 2) / 2: 1.0 with probability 1/4,
+    1.5 with 3/4. The point estimate is IQM(0, 1, 2, 2) = 1.5 and the 95% percentile interval [1.0, 1.5]."""
+    point, low, high = stratified_bootstrap_ci([np.array([0.0, 1.0]), np.array([2.0, 2.0])], n_resamples=4000)
+    assert (point, low, high) == (1.5, 1.0, 1.5)
+    resampled_means = aggregate([np.array([0.0, 1.0])], n_resamples=4000)  # n = 2: the mean, 0, 0.5 or 1
+    assert (resampled_means.point, resampled_means.low, resampled_means.high) == (0.5, 0.0, 1.0)
+
+
+def test_aggregate_says_mean_below_four_runs():
+    three = aggregate([np.array([0.0, 1.0, 0.5])])
+    assert three.statistic == "mean" and three.point == pytest.approx(0.5)
+    assert three.text() == "0.50 [0.00, 1.00] (mean: 3 runs < 4, nothing to trim)"
+    pooled = aggregate([np.array([0.0, 1.0, 0.5]), np.array([0.2, 0.2, 0.2])])  # 6 runs: one cut at each end
+    assert pooled.statistic == "IQM" and pooled.n_runs == 6
+    assert pooled.point == pytest.approx(np.mean([0.2, 0.2, 0.2, 0.5]))
+    assert pooled.text().endswith("(IQM, 6 runs)")
+    table = results_table(small_results()[lambda f: f.task == "block_reaching"])  # 3 runs per configuration
+    assert "(mean: 3 runs < 4, nothing to trim)" in table and "(IQM" not in table
+    assert "(IQM, 6 runs)" in results_table(small_results())
+
+
+def test_curve_summary_is_mean_and_standard_error_over_seeds():
+    frame = pd.DataFrame({"config": "sac", "task": "t", "seed": [0, 1, 2], "step": 100, "eval_reward": [0.0, 0.5, 1.0]})
+    row = curve_summary(frame).iloc[0]
+    assert (row["mean"], row["n"]) == (0.5, 3) and row["se"] == pytest.approx(0.5 / np.sqrt(3.0))
+
+
+def test_seven_task_figure_is_a_grid_in_the_papers_task_order(tmp_path):
+    frame = pd.concat([small_results().assign(task=task) for task in TASKS], ignore_index=True)
+    assert task_order(reversed(list(TASKS))) == list(TASKS) and task_order(["zz", "block_reaching"])[-1] == "zz"
+    path = plot_curves(frame, tmp_path / "seven.png")
+    width, height = plt.imread(path).shape[1::-1]
+    assert width > height  # two rows of four panels (with the lambda rows), not seven columns
+    header = results_table(frame).splitlines()[0]
+    assert header.index("block pulling") < header.index("drawer opening") < header.index("object picking")
 
 
 def test_preset_overrides_and_bad_input():

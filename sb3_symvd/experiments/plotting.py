@@ -52,8 +52,9 @@ def _ordered(values) -> list[str]:
 
 def task_order(tasks) -> list[str]:
     """The package's tasks in the paper's order (``sb3_symvd.envs.TASK_TABLE``), then any others sorted."""
-    known = [t for t in TASKS if t in set(tasks)]
-    return known + sorted(set(tasks) - set(known))
+    present = set(tasks)
+    known = [t for t in TASKS if t in present]
+    return known + sorted(present - set(known))
 
 
 def curve_summary(frame: pd.DataFrame, column: str = "eval_reward") -> pd.DataFrame:
