@@ -1,17 +1,23 @@
-"""C4 regular-representation layers in plain PyTorch.
+"""Regular-representation layers of a planar group ``G`` (``C_k`` or ``D_k``, a
+:class:`~sb3_symvd.symmetry.SymmetryGroup`, C4 by default) in plain PyTorch.
 
-Conventions (those of :mod:`sb3_symvd.symmetry`):
+Conventions (those of :mod:`sb3_symvd.symmetry`; ``|G|`` is the group order, 4 for C4 and 8 for D4 or C8):
 
-* a *regular* feature map has field-major channels ``4 * f + r`` (rotation ``r`` of field ``f``); the generator
-  ``g`` turns every map by ``torch.rot90(., 1, dims=(-2, -1))`` and shifts ``r -> r + 1``
-  (:meth:`SymmetryGroup.transform_regular`);
-* a *standard* field is a channel pair ``(u, v)`` that transforms like ``(dx, dy)``: ``g (u, v) = (-v, u)``;
+* a *regular* feature map has field-major channels ``|G| * f + i`` (element ``i`` of field ``f``); ``g`` turns every
+  map by ``L_g`` and permutes the elements, ``out[h] = in[g^-1 h]`` (:meth:`SymmetryGroup.transform_regular`; for
+  C4's generator: ``torch.rot90(., 1, dims=(-2, -1))`` and ``r -> r + 1``);
+* a *standard* field is a channel pair ``(u, v)`` that transforms like ``(dx, dy)`` (for C4's generator
+  ``(u, v) -> (-v, u)``); a *sign* channel (dtheta under D4) flips under reflections;
 * a *trivial* (invariant) channel does not change under ``g`` (apart from turning its map).
 
-Every layer stores free parameters for rotation 0 and expands them into a full filter with the group structure. The
-expansion is written once, readably (``rot90``/``roll``/``stack`` in ``_expand_from``), and run at construction on
-parameter *indices*: what it returns is a fixed signed selection, so each forward builds the filter with one
-``take`` (bit-identical values, one op instead of about ten, and a cheap backward). Forwards that need no gradient
+Every layer takes ``group`` and stores free parameters for the identity element, expanded into a full filter with the
+group structure: a filter for element ``h`` is the identity's filter turned by ``L_h`` (``transform_image``: ``rot90``
+and flips, exact; bilinear resampling for C8's eighth turns), its input elements permuted like a regular field. The
+expansion is written once, readably (``_expand_from``), and run at construction on parameter *indices*: for a group
+that is exact on the pixel grid (C4, D4) what it returns is a fixed signed selection, so each forward builds the filter
+with one ``take`` (bit-identical values, one op instead of about ten, and a cheap backward). When it is not a selection
+(C8: bilinear filter rotation, ``cos 45`` in the standard representation; a probe at construction tells), each
+expansion runs ``_expand_from`` itself. Forwards that need no gradient
 with respect to the filter (eval ``predict``, SAC's target and next-action passes, a frozen critic) reuse the last
 expansion while a snapshot of the parameter values matches it exactly, so an optimizer step, ``load_state_dict``, a
 polyak update through ``.data`` (which bypasses version counters) or ``.to(device)`` invalidates it.
@@ -21,24 +27,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch as th
 import torch.nn.functional as F
 from torch import nn
 
-#: Order of the rotation group these layers implement.
-N_ROT = 4
+from sb3_symvd.symmetry import C4, SymmetryGroup
 
-
-def _rotation_stack(vectors: th.Tensor) -> th.Tensor:
-    """``R^r w`` for ``r = 0..3`` and 2-vectors ``w`` of shape ``(..., 2)``; returns ``(..., 4, 2)``.
-
-    ``R`` is the +90 degree turn ``(u, v) -> (-v, u)`` of the standard representation.
-    """
-    u, v = vectors[..., 0], vectors[..., 1]
-    return th.stack(
-        [th.stack(pair, dim=-1) for pair in ((u, v), (-v, u), (-u, -v), (v, -u))],
-        dim=-2,
-    )
+#: Order of the default group (C4); the layers take the order of their ``group``.
+N_ROT = C4.order
 
 
 class ExpandedFilter(nn.Module):
@@ -65,21 +62,30 @@ class ExpandedFilter(nn.Module):
         """Run :meth:`_expand_from` on the 1-based parameter indices; store where each filter entry comes from.
 
         An entry ``+i`` / ``-i`` copies / negates flat parameter ``i - 1``, ``0`` is a structural zero; the source of
-        :meth:`expand` is ``[p]``, or ``[p, -p, 0]`` when there are negations or zeros.
+        :meth:`expand` is ``[p]``, or ``[p, -p, 0]`` when there are negations or zeros. An expansion that is not such
+        a selection (it mixes parameters: bilinear filter rotation) fails a random probe; then ``_index`` is ``None``.
         """
         params = self._filter_params()
         sizes = [p.numel() for p in params]
         n = sum(sizes)
         ids = th.arange(1, n + 1, dtype=th.float64).split(sizes)
+        probe = th.randn(n, dtype=th.float64, generator=th.Generator().manual_seed(0))  # leaves the global RNG alone
         with th.no_grad():
-            codes = self._expand_from(*(i.view(p.shape) for i, p in zip(ids, params))).round().long()
+            codes = self._expand_from(*(i.view(p.shape) for i, p in zip(ids, params))).round().long().clamp(-n, n)
+            reference = self._expand_from(*(q.view(p.shape) for q, p in zip(probe.split(sizes), params)))
+        signed_index = th.where(codes > 0, codes - 1, th.where(codes < 0, n - codes - 1, 2 * n))
+        if not th.equal(th.cat([probe, -probe, probe.new_zeros(1)]).take(signed_index), reference):
+            self.register_buffer("_index", None, persistent=False)
+            return
         self._signed = bool((codes <= 0).any())
-        index = th.where(codes > 0, codes - 1, th.where(codes < 0, n - codes - 1, 2 * n)) if self._signed else codes - 1
+        index = signed_index if self._signed else codes - 1
         self.register_buffer("_index", index.to(self._filter_params()[0].device), persistent=False)
 
     def expand(self) -> th.Tensor:
         """The full filter built from the free parameters (differentiable; equal to :meth:`_expand_from`'s)."""
         params = self._filter_params()
+        if self._index is None:
+            return self._expand_from(*params)
         flat = params[0].reshape(-1) if len(params) == 1 else th.cat([p.reshape(-1) for p in params])
         if self._signed:
             flat = th.cat([flat, -flat, flat.new_zeros(1)])
@@ -110,15 +116,24 @@ def _init_uniform(weight: th.Tensor, fan_in: int) -> None:
 
 
 class LiftingConv(ExpandedFilter):
-    """Trivial -> regular convolution: ``(B, C_in, H, W) -> (B, 4 * F_out, H', W')``.
+    """Trivial -> regular convolution: ``(B, C_in, H, W) -> (B, |G| * F_out, H', W')``.
 
-    The filter of output rotation ``r`` is the rotation-0 filter turned ``r`` quarter turns. Exactly equivariant
-    when the sampling grid maps onto itself: ``(H + 2 * padding - kernel_size) % stride == 0`` and square inputs.
+    The filter of output element ``h`` is the identity's filter turned by ``L_h``. Exactly equivariant for a group
+    that is exact on the grid when the sampling grid maps onto itself: ``(H + 2 * padding - kernel_size) % stride
+    == 0`` and square inputs.
     """
 
-    def __init__(self, in_channels: int, out_fields: int, kernel_size: int, stride: int = 1, padding: int = 0):
+    def __init__(
+        self,
+        in_channels: int,
+        out_fields: int,
+        kernel_size: int,
+        stride: int = 1,
+        padding: int = 0,
+        group: SymmetryGroup = C4,
+    ):
         super().__init__()
-        self.in_channels, self.out_fields = in_channels, out_fields
+        self.in_channels, self.out_fields, self.group = in_channels, out_fields, group
         self.kernel_size, self.stride, self.padding = kernel_size, stride, padding
         self.weight = nn.Parameter(th.empty(out_fields, in_channels, kernel_size, kernel_size))
         self.bias = nn.Parameter(th.zeros(out_fields))
@@ -126,132 +141,174 @@ class LiftingConv(ExpandedFilter):
         self._build_expansion()
 
     def _expand_from(self, weight: th.Tensor) -> th.Tensor:
-        w = th.stack([th.rot90(weight, r, dims=(-2, -1)) for r in range(N_ROT)], dim=1)
-        return w.reshape(N_ROT * self.out_fields, self.in_channels, self.kernel_size, self.kernel_size)
+        w = th.stack([self.group.transform_image(weight, h) for h in self.group.elements], dim=1)
+        return w.reshape(self.group.order * self.out_fields, self.in_channels, self.kernel_size, self.kernel_size)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        bias = self.bias.repeat_interleave(N_ROT)
+        bias = self.bias.repeat_interleave(self.group.order)
         return F.conv2d(x, self.weight_full(), bias, stride=self.stride, padding=self.padding)
 
     def extra_repr(self) -> str:
         shape = f"k={self.kernel_size}, s={self.stride}, p={self.padding}"
-        return f"{self.in_channels} -> {self.out_fields} regular, {shape}"
+        return f"{self.in_channels} -> {self.out_fields} {self.group.name} regular, {shape}"
 
 
-def _expand_group_filter(weight: th.Tensor) -> th.Tensor:
-    """``(F_out, F_in, 4, k, k)`` rotation-0 filters -> ``(4 F_out, 4 F_in, k, k)`` regular -> regular filter.
+def _expand_group_filter(weight: th.Tensor, group: SymmetryGroup) -> th.Tensor:
+    """``(F_out, F_in, |G|, k, k)`` identity filters -> ``(|G| F_out, |G| F_in, k, k)`` regular -> regular filter.
 
-    Output rotation ``r`` uses ``rot90^r(W[:, :, s - r])`` for input rotation ``s``.
+    Output element ``h`` uses ``L_h(W[:, :, h^-1 h'])`` for input element ``h'`` (C4: ``rot90^r(W[:, :, s - r])``).
     """
-    f_out, f_in, _, k, _ = weight.shape
-    rows = [th.rot90(th.roll(weight, shifts=r, dims=2), r, dims=(-2, -1)) for r in range(N_ROT)]
-    return th.stack(rows, dim=1).reshape(N_ROT * f_out, N_ROT * f_in, k, k)
+    f_out, f_in, order, k, _ = weight.shape
+    rows = [group.transform_image(weight[:, :, group.regular_permutation(h)], h) for h in group.elements]
+    return th.stack(rows, dim=1).reshape(order * f_out, order * f_in, k, k)
 
 
 class GroupConv(ExpandedFilter):
-    """Regular -> regular convolution: ``(B, 4 * F_in, H, W) -> (B, 4 * F_out, H', W')``.
+    """Regular -> regular convolution: ``(B, |G| * F_in, H, W) -> (B, |G| * F_out, H', W')``.
 
-    Exactly equivariant under the same grid condition as :class:`LiftingConv`.
+    Exactly equivariant under the same conditions as :class:`LiftingConv`.
     """
 
-    def __init__(self, in_fields: int, out_fields: int, kernel_size: int, stride: int = 1, padding: int = 0):
+    def __init__(
+        self,
+        in_fields: int,
+        out_fields: int,
+        kernel_size: int,
+        stride: int = 1,
+        padding: int = 0,
+        group: SymmetryGroup = C4,
+    ):
         super().__init__()
-        self.in_fields, self.out_fields = in_fields, out_fields
+        self.in_fields, self.out_fields, self.group = in_fields, out_fields, group
         self.kernel_size, self.stride, self.padding = kernel_size, stride, padding
-        self.weight = nn.Parameter(th.empty(out_fields, in_fields, N_ROT, kernel_size, kernel_size))
+        self.weight = nn.Parameter(th.empty(out_fields, in_fields, group.order, kernel_size, kernel_size))
         self.bias = nn.Parameter(th.zeros(out_fields))
-        _init_uniform(self.weight, N_ROT * in_fields * kernel_size**2)
+        _init_uniform(self.weight, group.order * in_fields * kernel_size**2)
         self._build_expansion()
 
     def _expand_from(self, weight: th.Tensor) -> th.Tensor:
-        return _expand_group_filter(weight)
+        return _expand_group_filter(weight, self.group)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        bias = self.bias.repeat_interleave(N_ROT)
+        bias = self.bias.repeat_interleave(self.group.order)
         return F.conv2d(x, self.weight_full(), bias, stride=self.stride, padding=self.padding)
 
     def extra_repr(self) -> str:
-        return f"{self.in_fields} -> {self.out_fields} regular, k={self.kernel_size}, s={self.stride}, p={self.padding}"
+        shape = f"k={self.kernel_size}, s={self.stride}, p={self.padding}"
+        return f"{self.in_fields} -> {self.out_fields} {self.group.name} regular, {shape}"
 
 
 class RegularLinear(ExpandedFilter):
-    """Regular -> regular map on feature vectors (a 1x1 group conv): ``(B, 4 * F_in) -> (B, 4 * F_out)``."""
+    """Regular -> regular map on feature vectors (a 1x1 group conv): ``(B, |G| * F_in) -> (B, |G| * F_out)``."""
 
-    def __init__(self, in_fields: int, out_fields: int, bias: bool = True):
+    def __init__(self, in_fields: int, out_fields: int, bias: bool = True, group: SymmetryGroup = C4):
         super().__init__()
-        self.in_fields, self.out_fields = in_fields, out_fields
-        self.weight = nn.Parameter(th.empty(out_fields, in_fields, N_ROT))
+        self.in_fields, self.out_fields, self.group = in_fields, out_fields, group
+        self.weight = nn.Parameter(th.empty(out_fields, in_fields, group.order))
         self.bias = nn.Parameter(th.zeros(out_fields)) if bias else None
-        _init_uniform(self.weight, N_ROT * in_fields)
+        _init_uniform(self.weight, group.order * in_fields)
         self._build_expansion()
 
     def _expand_from(self, weight: th.Tensor) -> th.Tensor:
-        return _expand_group_filter(weight[..., None, None])[..., 0, 0]
+        return _expand_group_filter(weight[..., None, None], self.group)[..., 0, 0]
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        bias = None if self.bias is None else self.bias.repeat_interleave(N_ROT)
+        bias = None if self.bias is None else self.bias.repeat_interleave(self.group.order)
         return F.linear(x, self.weight_full(), bias)
 
     def extra_repr(self) -> str:
-        return f"{self.in_fields} -> {self.out_fields} regular"
+        return f"{self.in_fields} -> {self.out_fields} {self.group.name} regular"
 
 
-class RegularToStandard(ExpandedFilter):
-    """Regular -> standard map on vectors: ``(B, 4 * F_in) -> (B, 2 * F_out)``, output pairs ``(u, v)``.
+class RegularToRepresentation(ExpandedFilter):
+    """Regular -> ``rho`` map on vectors, ``rho`` given by its matrices ``(|G|, m, m)`` in element order:
+    ``(B, |G| * F_in) -> (B, m * F_out)``, output ``m``-vectors field-major.
 
-    ``y = sum_{f, r} R^r w_f x_{f, r}``, two free parameters per input and output field; no bias (a constant
-    vector is not equivariant).
+    ``y_f = sum_{f', h} rho(h) w_{f f'} x_{f', h}``: ``m`` free parameters per input and output field, every
+    equivariant linear map (``Hom(regular, rho)`` has dimension ``m``); no bias (``rho`` has no invariant vector).
     """
 
-    def __init__(self, in_fields: int, out_fields: int = 1):
+    def __init__(self, in_fields: int, out_fields: int, matrices: np.ndarray, name: str):
         super().__init__()
-        self.in_fields, self.out_fields = in_fields, out_fields
-        self.weight = nn.Parameter(th.empty(out_fields, in_fields, 2))
-        _init_uniform(self.weight, N_ROT * in_fields)
+        self.in_fields, self.out_fields, self.name = in_fields, out_fields, name
+        order, dim, _ = matrices.shape
+        self.register_buffer("matrices", th.as_tensor(matrices, dtype=th.float64), persistent=False)
+        self.weight = nn.Parameter(th.empty(out_fields, in_fields, dim))
+        _init_uniform(self.weight, order * in_fields)
         self._build_expansion()
 
     def _expand_from(self, weight: th.Tensor) -> th.Tensor:
-        # (F_out, F_in, 4, 2) -> rows (2 f_out + c), columns (4 f_in + r)
-        stack = _rotation_stack(weight)
-        return stack.permute(0, 3, 1, 2).reshape(2 * self.out_fields, N_ROT * self.in_fields)
+        # rows (m f_out + c), columns (|G| f_in + h)
+        out = th.einsum("hcj,oij->ocih", self.matrices.to(weight.dtype), weight)
+        return out.reshape(self.out_fields * out.shape[1], self.in_fields * out.shape[3])
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         return F.linear(x, self.weight_full())
 
     def extra_repr(self) -> str:
-        return f"{self.in_fields} regular -> {self.out_fields} standard"
+        return f"{self.in_fields} regular -> {self.out_fields} {self.name}"
+
+
+class RegularToStandard(RegularToRepresentation):
+    """Regular -> standard map: ``(B, |G| * F_in) -> (B, 2 * F_out)``, output pairs ``(u, v)`` that transform like
+    ``(dx, dy)``; ``y = sum_{f, h} rho(h) w_f x_{f, h}`` (C4: ``rho(r) = R^r``)."""
+
+    def __init__(self, in_fields: int, out_fields: int = 1, group: SymmetryGroup = C4):
+        matrices = np.stack([group.planar_matrix(h) for h in group.elements])
+        super().__init__(in_fields, out_fields, matrices, f"{group.name} standard")
+
+
+class RegularToSign(RegularToRepresentation):
+    """Regular -> sign map: ``(B, |G| * F_in) -> (B, F_out)`` pseudo-scalars (dtheta under D4), flipped by
+    reflections; ``y = sum_{f, h} sign(h) w_f x_{f, h}``."""
+
+    def __init__(self, in_fields: int, out_fields: int = 1, group: SymmetryGroup = C4):
+        matrices = np.array([[[group.sign(h)]] for h in group.elements])
+        super().__init__(in_fields, out_fields, matrices, f"{group.name} sign")
 
 
 class RegularToTrivial(nn.Module):
-    """Regular -> trivial map on vectors: averages each field over its rotations, then a linear layer.
+    """Regular -> trivial map on vectors: averages each field over its elements, then a linear layer.
 
-    ``(B, 4 * F_in) -> (B, out_features)``; every invariant linear map has this form.
+    ``(B, |G| * F_in) -> (B, out_features)``; every invariant linear map has this form.
     """
 
-    def __init__(self, in_fields: int, out_features: int):
+    def __init__(self, in_fields: int, out_features: int, group: SymmetryGroup = C4):
         super().__init__()
-        self.in_fields = in_fields
+        self.in_fields, self.group = in_fields, group
         self.linear = nn.Linear(in_fields, out_features)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return self.linear(x.reshape(x.shape[0], self.in_fields, N_ROT).mean(dim=-1))
+        return self.linear(x.reshape(x.shape[0], self.in_fields, self.group.order).mean(dim=-1))
 
 
 class StandardTrivialToRegular(ExpandedFilter):
-    """(standard ⊕ trivial) -> regular map on vectors, e.g. to feed an action into a critic.
+    """(standard ⊕ sign ⊕ trivial) -> regular map on vectors, e.g. to feed an action into a critic.
 
-    Input ``(B, d)`` where the columns ``planar = (i_u, i_v)`` form one standard field and every other column is
-    trivial; output ``(B, 4 * F_out)``: ``y_{f, r} = (R^r w_f) . (u, v) + c_f . t + b_f``.
+    Input ``(B, d)`` where the columns ``planar = (i_u, i_v)`` form one standard field, the columns
+    ``pseudo_scalars`` are sign fields (dtheta under D4: :attr:`SymmetryGroup.pseudo_scalars`) and every other column
+    is trivial; output ``(B, |G| * F_out)``: ``y_{f, h} = (rho(h) w_f) . a + b_f`` with ``rho(h)`` the input's
+    representation (C4: ``(R^r w_f) . (u, v) + c_f . t + b_f``).
     """
 
-    def __init__(self, in_features: int, planar: tuple[int, int], out_fields: int):
+    def __init__(
+        self,
+        in_features: int,
+        planar: tuple[int, int],
+        out_fields: int,
+        group: SymmetryGroup = C4,
+        pseudo_scalars: tuple[int, ...] = (),
+    ):
         super().__init__()
         if len(set(planar)) != 2 or not all(0 <= i < in_features for i in planar):
             raise ValueError(f"planar must be two distinct indices in [0, {in_features}), got {planar}")
-        self.in_features, self.planar, self.out_fields = in_features, tuple(planar), out_fields
+        self.in_features, self.planar, self.out_fields, self.group = in_features, tuple(planar), out_fields, group
         self.trivial = tuple(i for i in range(in_features) if i not in self.planar)
+        if not set(pseudo_scalars) <= set(self.trivial):
+            raise ValueError(f"pseudo_scalars must be non-planar indices in [0, {in_features}), got {pseudo_scalars}")
+        self.pseudo_scalars = tuple(pseudo_scalars)
         self.weight_standard = nn.Parameter(th.empty(out_fields, 2))
-        self.weight_trivial = nn.Parameter(th.empty(out_fields, len(self.trivial)))
+        self.weight_trivial = nn.Parameter(th.empty(out_fields, len(self.trivial)))  # trivial and sign columns
         self.bias = nn.Parameter(th.zeros(out_fields))
         for w in (self.weight_standard, self.weight_trivial):
             _init_uniform(w, in_features)
@@ -261,20 +318,29 @@ class StandardTrivialToRegular(ExpandedFilter):
         return [self.weight_standard, self.weight_trivial]
 
     def _expand_from(self, weight_standard: th.Tensor, weight_trivial: th.Tensor) -> th.Tensor:
-        out = weight_standard.new_zeros(self.out_fields, N_ROT, self.in_features)
-        out[..., list(self.planar)] = _rotation_stack(weight_standard)
-        out[..., list(self.trivial)] = weight_trivial[:, None, :].expand(-1, N_ROT, -1)
-        return out.reshape(N_ROT * self.out_fields, self.in_features)
+        elements = self.group.elements
+        planar = th.as_tensor(np.stack([self.group.planar_matrix(h) for h in elements]), dtype=weight_standard.dtype)
+        signs = [[self.group.sign(h) if i in self.pseudo_scalars else 1.0 for i in self.trivial] for h in elements]
+        out = weight_standard.new_zeros(self.out_fields, len(elements), self.in_features)
+        out[..., list(self.planar)] = th.einsum("hcj,fj->fhc", planar, weight_standard)
+        out[..., list(self.trivial)] = weight_trivial[:, None, :] * th.as_tensor(signs, dtype=weight_trivial.dtype)
+        return out.reshape(len(elements) * self.out_fields, self.in_features)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return F.linear(x, self.weight_full(), self.bias.repeat_interleave(N_ROT))
+        return F.linear(x, self.weight_full(), self.bias.repeat_interleave(self.group.order))
 
     def extra_repr(self) -> str:
-        return f"{self.in_features} (standard {self.planar} + trivial) -> {self.out_fields} regular"
+        signs = f" + sign {self.pseudo_scalars}" if self.pseudo_scalars else ""
+        return f"{self.in_features} (standard {self.planar}{signs} + trivial) -> {self.out_fields} regular"
 
 
 class GroupPool(nn.Module):
-    """Regular -> invariant: max over the rotations of each field, ``(B, 4 F, ...) -> (B, F, ...)``."""
+    """Regular -> invariant: max over the elements of each field, ``(B, |G| F, ...) -> (B, F, ...)``."""
+
+    def __init__(self, group: SymmetryGroup = C4):
+        super().__init__()
+        self.group = group
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return x.reshape(x.shape[0], x.shape[1] // N_ROT, N_ROT, *x.shape[2:]).amax(dim=2)
+        order = self.group.order
+        return x.reshape(x.shape[0], x.shape[1] // order, order, *x.shape[2:]).amax(dim=2)
