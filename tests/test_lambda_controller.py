@@ -172,3 +172,18 @@ def test_constant_schedule_keeps_lambda():
     model = _model(lambda_schedule="constant", lambda_init=1.0)
     model.learn(30)
     assert model.lambda_ == 1.0 and model.lambda_controller.n_updates == 0
+
+
+def test_an_optuna_trial_gets_the_schedule_of_its_run():
+    optuna = pytest.importorskip("optuna")
+    trial_eval_callback = pytest.importorskip("rl_zoo3.callbacks").TrialEvalCallback
+    study = optuna.create_study(direction="maximize")
+    trial = study.ask()
+    model = _model(kp=-0.1, kd=0.0, target_reward=0.5, lambda_max=2.0)
+    evaluation = trial_eval_callback(make_vec_env(ToyReachGraspEnv, n_envs=1, seed=1), trial, 2, eval_freq=10)
+    model.learn(60, callback=[evaluation])
+    ctrl = model.lambda_controller
+    assert ctrl.n_updates >= 2
+    assert trial.user_attrs["lambda_final_rel"] == pytest.approx(ctrl.lam / 2.0)
+    assert trial.user_attrs["lambda_measurements"] == ctrl.n_updates
+    assert 0.0 <= trial.user_attrs["lambda_above_target"] <= 1.0

@@ -50,6 +50,9 @@ DEFAULT_LAMBDA_MAX = 1.0
 DEFAULT_EMA_FACTOR = 0.17
 #: Finished training episodes per measurement of ``update="episode"``.
 DEFAULT_LAMBDA_WINDOW = 3
+#: User attributes that :class:`LambdaCallback` writes on an Optuna trial: lambda at the end of training (as a
+#: fraction of ``lambda_max``), the number of measurements and the fraction of them above ``R_target``.
+TRIAL_LAMBDA_ATTRS = ("lambda_final_rel", "lambda_measurements", "lambda_above_target")
 
 
 @dataclass
@@ -141,7 +144,10 @@ class LambdaCallback(BaseCallback):
     ``evaluate_policy`` on ``eval_env`` when given; otherwise it follows the first ``EvalCallback`` of the run
     (rl-zoo3 adds one), reading its ``last_mean_reward`` right after each of its evaluations (this callback runs
     after the run's callbacks).
-    Logs ``train/lambda``, ``train/lambda_reward_avg`` and ``train/lambda_reward_current``.
+    Logs ``train/lambda``, ``train/lambda_reward_avg`` and ``train/lambda_reward_current``. Under an Optuna trial
+    (the run's ``EvalCallback`` is rl-zoo3's ``TrialEvalCallback``, which holds the ``trial``) it also stores the
+    schedule in the trial's user attributes at the end of training (:data:`TRIAL_LAMBDA_ATTRS`), so that a study can
+    rank the schedules by more than the final reward.
     """
 
     def __init__(
@@ -166,6 +172,8 @@ class LambdaCallback(BaseCallback):
         self._eval_callback: EvalCallback | None = None
         self._finished_returns: list[float] = []
         self._episode_returns: np.ndarray | None = None
+        self._n_measurements = 0
+        self._n_above_target = 0
 
     def attach_eval_callback(self, callback: BaseCallback) -> None:
         """Remember the first ``EvalCallback`` in ``callback`` (searched through ``CallbackList``s)."""
@@ -176,6 +184,7 @@ class LambdaCallback(BaseCallback):
     def _on_training_start(self) -> None:
         self._episode_returns = np.zeros(self.training_env.num_envs)
         self._finished_returns = []
+        self._n_measurements = self._n_above_target = 0
         if self.update == "eval" and self.eval_env is None and self._eval_callback is None:
             raise ValueError(
                 "lambda_update='eval' needs an evaluation: pass lambda_eval_env=... to SymVDSAC or an "
@@ -216,7 +225,22 @@ class LambdaCallback(BaseCallback):
             self._apply(float(np.mean(self._finished_returns[: self.window])))
             del self._finished_returns[: self.window]
 
+    def _on_training_end(self) -> None:
+        trial = getattr(self._eval_callback, "trial", None)
+        if trial is None:
+            return
+        controller = self.controller
+        values = (
+            controller.lam / controller.lambda_max,
+            self._n_measurements,
+            self._n_above_target / self._n_measurements if self._n_measurements else 0.0,
+        )
+        for name, value in zip(TRIAL_LAMBDA_ATTRS, values):
+            trial.set_user_attr(name, value)
+
     def _apply(self, reward: float) -> None:
+        self._n_measurements += 1
+        self._n_above_target += reward > self.controller.target_reward
         self.controller.update(reward)
         self.logger.record("train/lambda", self.controller.lam)
         self.logger.record("train/lambda_reward_avg", self.controller.reward_avg)
