@@ -1,8 +1,11 @@
 """DrQ-fD and TD3+BC: augmentations, the demonstration prefill, BC terms, and smoke runs of the stop-at-threshold
 trainer whose saved model loads back as a teacher."""
 
+import csv
 import json
+from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -14,7 +17,17 @@ from sb3_symvd.drqfd.augment import random_rotation, random_shift
 from sb3_symvd.symmetry import C4, DX, DY, GroupElement
 from sb3_symvd.td3bc import TD3BC
 from sb3_symvd.teachers import PolicyTeacher, evaluate_teacher, make_seeded_vec_env, make_teacher
-from sb3_symvd.teachers.train import train_learned_teacher
+from sb3_symvd.teachers.train import (
+    DEFAULT_TEACHER_TARGET,
+    TEACHER_ENV_KWARGS,
+    TEACHER_TARGETS,
+    learned_teacher_path,
+    learned_teacher_spec,
+    train_learned_teacher,
+    train_offline_teacher,
+)
+
+COMMITTED_TEACHERS = Path(__file__).resolve().parents[1] / "results" / "teachers"
 
 
 def small() -> dict:
@@ -154,3 +167,82 @@ def test_a_noisy_evaluation_above_the_threshold_does_not_stop_training():
     assert len(stop.confirmations) == 1 and stop.confirmations[0][1].mean_reward < 0.9
     stop.parent.last_mean_reward = 0.5
     assert stop.on_step() is True and len(stop.confirmations) == 1  # below threshold: no confirmation run
+
+
+# ------------------------------------------------------------------------------ offline teachers, checkpoint rule
+def offline(tmp_path=None, **kwargs) -> dict:
+    """A tiny offline TD3+BC run on the toy task (its planner is exact: the demonstrations' reward is 1)."""
+    settings = {
+        "eval_every": 5,
+        "max_gradient_steps": 20,
+        "n_screen_episodes": 3,
+        "n_final_episodes": 6,
+        "algo_kwargs": {"n_demo_episodes": 4, **small()},
+        "save_path": None if tmp_path is None else tmp_path / "toy" / "td3bc",
+    }
+    return {**settings, **kwargs}
+
+
+def test_offline_teacher_keeps_the_first_confirmation_in_band_and_takes_no_env_step(tmp_path):
+    # every reward in [0, 1] lies within 1 of 0.5: the first screen is confirmed and stops training
+    model, result = train_offline_teacher(
+        "td3bc", ToyReachGraspEnv, target=0.5, tolerance=0.5, screen_margin=0.5, **offline(tmp_path)
+    )
+    assert result.in_band and result.gradient_steps == 5 and model.num_timesteps == 0
+    assert len(result.evaluations) == 1 and result.evaluations[0].confirmed_reward == result.teacher_reward
+    assert result.demo_reward == 1.0 and result.n_demo_episodes == 4 and result.train_cpu_s > 0
+    record = json.loads((tmp_path / "toy" / "td3bc.teacher.json").read_text())
+    assert record["teacher_reward"] == result.teacher_reward and record["algo_kwargs"]["n_demo_episodes"] == 4
+    teacher = make_teacher({"kind": "policy", "path": str(tmp_path / "toy" / "td3bc.zip")})
+    env = make_seeded_vec_env(ToyReachGraspEnv, n_envs=1, seed=20_000)
+    assert evaluate_teacher(teacher, env, 6).mean_reward == pytest.approx(result.teacher_reward)
+
+
+def test_offline_teacher_stops_once_past_the_band_and_reports_a_miss():
+    # a target below every reward: each screen lies above the window, so training stops after `patience` of them
+    _, result = train_offline_teacher(
+        "td3bc", ToyReachGraspEnv, target=-0.5, screen_margin=0.1, patience=2, **offline()
+    )
+    assert not result.in_band and result.gradient_steps == 10 and len(result.evaluations) == 2
+    assert all(evaluation.confirmed_reward is None for evaluation in result.evaluations)
+
+
+def test_offline_teacher_without_a_confirmation_runs_to_the_budget():
+    _, result = train_offline_teacher("td3bc", ToyReachGraspEnv, target=2.0, screen_margin=0.1, **offline())
+    assert not result.in_band and result.gradient_steps == 20 and len(result.evaluations) == 4
+    with pytest.raises(ValueError, match="eval_every"):
+        train_offline_teacher("td3bc", ToyReachGraspEnv, eval_every=50, max_gradient_steps=20)
+
+
+def test_a_missing_learned_teacher_names_the_command(tmp_path):
+    assert learned_teacher_path("BlockInBowl", root=tmp_path) == tmp_path / "block_in_bowl" / "td3bc.zip"
+    with pytest.raises(FileNotFoundError, match="train-all --out .* --tasks block_pulling"):
+        learned_teacher_spec("block_pulling", root=tmp_path)
+
+
+def test_teachers_train_on_the_cpu_preset_env():
+    from sb3_symvd.experiments.configs import get_preset
+
+    assert TEACHER_ENV_KWARGS == get_preset("cpu").env_kwargs
+
+
+# ------------------------------------------------------------------------------ the committed teachers (results/)
+def committed_teachers() -> list[dict]:
+    """The rows of ``results/teachers/summary.csv`` (one per committed teacher)."""
+    summary = COMMITTED_TEACHERS / "summary.csv"
+    return list(csv.DictReader(summary.open())) if summary.exists() else []
+
+
+@pytest.mark.parametrize("row", committed_teachers(), ids=lambda row: row["task"])
+def test_committed_teacher_is_confirmed_in_band_and_acts_on_the_cpu_preset_env(row):
+    spec = learned_teacher_spec(row["task"], row["method"], root=COMMITTED_TEACHERS)
+    assert Path(spec["path"]).stat().st_size < 5_000_000
+    teacher = make_teacher(spec)
+    record = teacher.metadata
+    target = TEACHER_TARGETS.get(row["task"], DEFAULT_TEACHER_TARGET)
+    assert record["target"] == target and record["n_final_episodes"] == 100
+    assert record["in_band"] and abs(record["teacher_reward"] - target) <= record["tolerance"] <= 0.05
+    assert record["env_kwargs"] == TEACHER_ENV_KWARGS and float(row["confirmed_reward"]) == record["teacher_reward"]
+    env = make_vec_env(gym.make, n_envs=2, seed=0, env_kwargs={"id": record["env_id"], **TEACHER_ENV_KWARGS})
+    actions = teacher.act(env, env.reset())
+    assert actions.shape == (2, 5) and np.all(np.abs(actions) <= 1.0)

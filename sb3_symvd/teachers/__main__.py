@@ -1,4 +1,5 @@
-"""Command line: ``python -m sb3_symvd.teachers {calibrate,train,evaluate,export,serve} ...`` (``--help`` on each)."""
+"""Command line: ``python -m sb3_symvd.teachers {calibrate,train,train-all,evaluate,export,serve} ...`` (``--help`` on
+each)."""
 
 from __future__ import annotations
 
@@ -121,6 +122,25 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_all(args: argparse.Namespace) -> int:
+    from sb3_symvd.teachers.train import train_all
+
+    results = train_all(
+        args.tasks,
+        root=args.out,
+        seed=args.seed,
+        force=args.force,
+        eval_every=args.eval_every,
+        max_gradient_steps=args.max_gradient_steps,
+        verbose=args.verbose,
+    )
+    missed = [result.env_id for result in results if not result.in_band]
+    if missed:
+        print(f"train-all: no checkpoint confirmed within the band on {', '.join(missed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     teacher = make_teacher(args.teacher)
     env = make_seeded_vec_env(args.env, args.n_envs, args.seed, args.env_kwargs)
@@ -224,6 +244,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save", required=True, help="model path (.zip); the measurement goes to <model>.teacher.json")
     p.add_argument("--verbose", type=int, default=1, help="SB3 verbosity")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser(
+        "train-all",
+        formatter_class=HelpFormatter,
+        help="train every task's TD3+BC teacher offline on planner demos, keep the checkpoint confirmed at 0.4",
+    )
+    p.add_argument("--out", default="results/teachers", help="root of <task_key>/td3bc.zip, sidecars, summary.csv")
+    p.add_argument("--tasks", nargs="+", default=None, help="task names or ids (default: all seven)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the model, demonstrations and evaluation episodes")
+    p.add_argument("--eval-every", type=int, default=250, help="gradient steps between screening evaluations")
+    p.add_argument("--max-gradient-steps", type=int, default=20_000, help="most gradient steps per task")
+    p.add_argument("--force", action="store_true", help="retrain tasks that already have a teacher")
+    p.add_argument("--verbose", type=int, default=1, help="print every evaluation")
+    p.set_defaults(func=cmd_train_all)
 
     p = sub.add_parser(
         "evaluate", formatter_class=HelpFormatter, help="mean reward of any teacher (make_teacher spec) over N episodes"
