@@ -1,8 +1,9 @@
-"""Image encoders (SB3 ``BaseFeaturesExtractor`` s): the C4-equivariant one, its plain twin, the Dict combination, and
-DrQ's encoder (:class:`DrQEncoder`, used by DrQ-fD and TD3+BC).
+"""Image encoders (SB3 ``BaseFeaturesExtractor`` s): the equivariant one (C4 by default, D4 or C8 with ``group=``), its
+plain twin, the Dict combination, and DrQ's encoder (:class:`DrQEncoder`, used by DrQ-fD and TD3+BC).
 
 Both image encoders build the layer list of :func:`encoder_spec` for square ``(C, S, S)`` images and end at 1x1 with
-``n_hidden`` fields, i.e. ``features_dim = 4 * n_hidden`` features (``N_ROT = 4``):
+``n_hidden`` fields, i.e. ``features_dim = |G| * n_hidden`` features (``|G| = 4`` for C4, 8 for D4 and C8; the plain
+twin has the width of the C4 encoder):
 
 * ``"reference"``: the Equi-SAC stack, stride-1 3x3 convs and 2x2 max-pools. For 128x128 inputs:
   n/8, n/4, n/2, n fields, each followed by pooling, then 2n (pad 1), n (valid, pool), n (valid) -> 1x1.
@@ -11,8 +12,12 @@ Both image encoders build the layer list of :func:`encoder_spec` for square ``(C
   3x3, then 3x3 valid -> 1x1. Exact because ``(side + 2 pad - kernel) % stride == 0`` at every layer; sides 32, 64,
   128, 256.
 
-SB3's ``features_extractor_kwargs=dict(features_dim=d)`` is honoured exactly: ``d`` must be a multiple of 4 and
-means ``n_hidden = d / 4`` fields (an equivariant output is a whole number of regular fields).
+SB3's ``features_extractor_kwargs=dict(features_dim=d)`` is honoured exactly: ``d`` must be a multiple of ``|G|`` and
+means ``n_hidden = d / |G|`` fields (an equivariant output is a whole number of regular fields).
+
+Groups (:data:`SUPPORTED_GROUPS`): ``"C4"`` and ``"D4"`` are exact on the pixel grid (quarter turns and reflections
+permute pixels); ``"C8"``'s eighth turns resample images and filters bilinearly, so C8 encoders are equivariant only
+approximately under 45 degree turns (exactly under its quarter turns), see ``tests/test_groups.py``.
 """
 
 from __future__ import annotations
@@ -23,10 +28,24 @@ from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_symvd.common.equivariant import N_ROT, GroupConv, LiftingConv, RegularLinear
+from sb3_symvd.common.equivariant import GroupConv, LiftingConv, RegularLinear
+from sb3_symvd.symmetry import BULLETARM_LAYOUT, C4, ActionLayout, SymmetryGroup
 
 ENCODERS = ("reference", "strided")
 DEFAULT_FIELDS = 64
+#: The groups of the equivariant networks: exact ``"C4"`` (the paper's) and ``"D4"``, approximate ``"C8"``.
+SUPPORTED_GROUPS = ("C4", "D4", "C8")
+
+
+def network_group(group: str | SymmetryGroup, layout: ActionLayout = BULLETARM_LAYOUT) -> SymmetryGroup:
+    """The :class:`SymmetryGroup` named ``group`` (one of :data:`SUPPORTED_GROUPS`) acting on ``layout``."""
+    name = group.name if isinstance(group, SymmetryGroup) else group
+    if name not in SUPPORTED_GROUPS:
+        raise ValueError(
+            f"group={group!r} is not supported by the equivariant networks; expected one of {SUPPORTED_GROUPS}"
+        )
+    return SymmetryGroup.from_name(name, layout)
+
 
 # One encoder layer: (out_fields, kernel, stride, padding, max_pool_after)
 LayerSpec = tuple[int, int, int, int, bool]
@@ -96,21 +115,22 @@ def check_image_space(observation_space: spaces.Space) -> tuple[int, int]:
     return channels, height
 
 
-def resolve_fields(n_hidden: int | None = None, features_dim: int | None = None) -> int:
-    """Regular fields ``n`` of an encoder from ``n_hidden`` and/or SB3's ``features_dim`` (``= 4 n``)."""
+def resolve_fields(n_hidden: int | None = None, features_dim: int | None = None, order: int = C4.order) -> int:
+    """Regular fields ``n`` of an encoder from ``n_hidden`` and/or SB3's ``features_dim`` (``= order * n``, ``order``
+    the group's: 4 for C4)."""
     if features_dim is None:
         fields = DEFAULT_FIELDS if n_hidden is None else n_hidden
-    elif features_dim <= 0 or features_dim % N_ROT:
+    elif features_dim <= 0 or features_dim % order:
         raise ValueError(
-            f"features_dim={features_dim}: the C4 encoders output whole regular fields of {N_ROT} features, so "
-            f"features_dim must be a positive multiple of {N_ROT} (it sets n_hidden = features_dim / {N_ROT})"
+            f"features_dim={features_dim}: the equivariant encoders output whole regular fields of {order} features, "
+            f"so features_dim must be a positive multiple of {order} (it sets n_hidden = features_dim / {order})"
         )
     else:
-        fields = features_dim // N_ROT
+        fields = features_dim // order
         if n_hidden is not None and n_hidden != fields:
             raise ValueError(
                 f"n_hidden={n_hidden} and features_dim={features_dim} disagree: features_dim must be "
-                f"{N_ROT} * n_hidden = {N_ROT * n_hidden} (pass only one of them)"
+                f"{order} * n_hidden = {order * n_hidden} (pass only one of them)"
             )
     if fields < 1:
         raise ValueError(f"n_hidden must be >= 1, got {fields}")
@@ -118,11 +138,11 @@ def resolve_fields(n_hidden: int | None = None, features_dim: int | None = None)
 
 
 def _checked_spec(
-    observation_space: spaces.Space, encoder: str, n_hidden: int | None, features_dim: int | None
+    observation_space: spaces.Space, encoder: str, n_hidden: int | None, features_dim: int | None, order: int
 ) -> tuple[int, list[LayerSpec]]:
     """``(channels, layer list)`` of an exact encoder for this image space."""
     channels, side = check_image_space(observation_space)
-    spec = encoder_spec(encoder, side, resolve_fields(n_hidden, features_dim))
+    spec = encoder_spec(encoder, side, resolve_fields(n_hidden, features_dim, order))
     _check_exact(spec, side)
     return channels, spec
 
@@ -137,14 +157,15 @@ def _conv_stack(convs: list[nn.Module], spec: list[LayerSpec]) -> list[nn.Module
 
 
 class EquiCnnExtractor(BaseFeaturesExtractor):
-    """C4-equivariant image encoder: ``(B, C, S, S)`` -> ``(B, 4 * n_hidden)`` regular features (field-major).
+    """Equivariant image encoder: ``(B, C, S, S)`` -> ``(B, |G| * n_hidden)`` regular features (field-major).
 
     :param observation_space: a ``Box`` of shape ``(C, S, S)`` (channels first, square).
     :param n_hidden: ``n``, regular fields of the last layer (default 64).
     :param encoder: ``"reference"`` (stride 1 + max-pool) or ``"strided"`` (NatureCNN budget).
     :param channels_last: run the convolutions in channels-last memory format (1.6-1.7x faster SAC updates on a
         2-core CPU, see ``benchmarks/bench_sac_update.py``).
-    :param features_dim: SB3's name for the output size; sets ``n_hidden = features_dim / 4``.
+    :param features_dim: SB3's name for the output size; sets ``n_hidden = features_dim / |G|``.
+    :param group: the symmetry group, one of :data:`SUPPORTED_GROUPS` (default ``"C4"``) or its ``SymmetryGroup``.
     """
 
     def __init__(
@@ -154,13 +175,15 @@ class EquiCnnExtractor(BaseFeaturesExtractor):
         encoder: str = "reference",
         channels_last: bool = True,
         features_dim: int | None = None,
+        group: str | SymmetryGroup = "C4",
     ):
-        channels, spec = _checked_spec(observation_space, encoder, n_hidden, features_dim)
-        super().__init__(observation_space, features_dim=N_ROT * spec[-1][0])
-        self.n_fields = spec[-1][0]
+        group = network_group(group)
+        channels, spec = _checked_spec(observation_space, encoder, n_hidden, features_dim, group.order)
+        super().__init__(observation_space, features_dim=group.order * spec[-1][0])
+        self.n_fields, self.group = spec[-1][0], group
         self.channels_last = channels_last
-        convs = [LiftingConv(channels, *spec[0][:4])]
-        convs += [GroupConv(prev[0], *layer[:4]) for prev, layer in zip(spec, spec[1:])]
+        convs = [LiftingConv(channels, *spec[0][:4], group=group)]
+        convs += [GroupConv(prev[0], *layer[:4], group=group) for prev, layer in zip(spec, spec[1:])]
         self.cnn = nn.Sequential(*_conv_stack(convs, spec))
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
@@ -189,9 +212,9 @@ class PlainCnnExtractor(BaseFeaturesExtractor):
         encoder: str = "reference",
         features_dim: int | None = None,
     ):
-        channels, spec = _checked_spec(observation_space, encoder, n_hidden, features_dim)
-        super().__init__(observation_space, features_dim=N_ROT * spec[-1][0])
-        widths = [channels] + [N_ROT * layer[0] for layer in spec]
+        channels, spec = _checked_spec(observation_space, encoder, n_hidden, features_dim, C4.order)
+        super().__init__(observation_space, features_dim=C4.order * spec[-1][0])
+        widths = [channels] + [C4.order * layer[0] for layer in spec]
         convs = [nn.Conv2d(w_in, w_out, *layer[1:4]) for w_in, w_out, layer in zip(widths, widths[1:], spec)]
         self.cnn = nn.Sequential(*_conv_stack(convs, spec), nn.Flatten())
 
@@ -217,11 +240,11 @@ def find_image_key(observation_space: spaces.Dict, image_key: str | None = None)
 
 
 class EquiCombinedExtractor(BaseFeaturesExtractor):
-    """C4 encoder for ``Dict`` observations: one image key through :class:`EquiCnnExtractor`, every other key
-    (e.g. the gripper state) an invariant input. ``-> (B, 4 * n_hidden)`` regular features.
+    """Equivariant encoder for ``Dict`` observations: one image key through :class:`EquiCnnExtractor`, every other key
+    (e.g. the gripper state) an invariant input. ``-> (B, |G| * n_hidden)`` regular features.
 
     Each invariant scalar (after SB3's preprocessing: Box flattened, Discrete one-hot, ...) enters as a regular field
-    that is constant over its 4 rotations, the embedding of the trivial representation in the regular one; one
+    that is constant over its ``|G|`` elements, the embedding of the trivial representation in the regular one; one
     1x1 group layer (+ ReLU) fuses them with the image fields, so that the equivariant heads can depend on them
     (a linear standard output of a constant field is zero).
 
@@ -236,22 +259,25 @@ class EquiCombinedExtractor(BaseFeaturesExtractor):
         channels_last: bool = True,
         features_dim: int | None = None,
         image_key: str | None = None,
+        group: str | SymmetryGroup = "C4",
     ):
         key = find_image_key(observation_space, image_key)
-        fields = resolve_fields(n_hidden, features_dim)
-        super().__init__(observation_space, features_dim=N_ROT * fields)
-        self.image_key = key
-        self.image = EquiCnnExtractor(observation_space[key], fields, encoder, channels_last)
+        group = network_group(group)
+        fields = resolve_fields(n_hidden, features_dim, group.order)
+        super().__init__(observation_space, features_dim=group.order * fields)
+        self.image_key, self.group = key, group
+        self.image = EquiCnnExtractor(observation_space[key], fields, encoder, channels_last, group=group)
         self.invariant_keys = sorted(k for k in observation_space.spaces if k != key)
         n_invariant = sum(get_flattened_obs_dim(observation_space[k]) for k in self.invariant_keys)
-        self.fuse = nn.Sequential(RegularLinear(self.image.n_fields + n_invariant, fields), nn.ReLU(inplace=True))
+        fuse = RegularLinear(self.image.n_fields + n_invariant, fields, group=group)
+        self.fuse = nn.Sequential(fuse, nn.ReLU(inplace=True))
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
         image = self.image(observations[self.image_key])
         if not self.invariant_keys:
             return self.fuse(image)
         invariant = th.cat([observations[k].flatten(1) for k in self.invariant_keys], dim=1)
-        return self.fuse(th.cat([image, invariant.repeat_interleave(N_ROT, dim=1)], dim=1))
+        return self.fuse(th.cat([image, invariant.repeat_interleave(self.group.order, dim=1)], dim=1))
 
 
 class DrQEncoder(BaseFeaturesExtractor):

@@ -1,13 +1,19 @@
-"""SAC policies of SymVDSAC: ``EquiCnnPolicy`` (exactly C4-equivariant actor, invariant twin critic) and a
-``CnnPolicy`` that takes float images.
+"""SAC policies of SymVDSAC: ``EquiCnnPolicy`` (exactly C4-equivariant actor, invariant twin critic; D4 or C8 with
+``group=``) and a ``CnnPolicy`` that takes float images.
 
-For every rotation ``g`` of C4 (``L_g`` on images, ``R_g`` on actions, see :mod:`sb3_symvd.symmetry`):
+For every element ``g`` of the group (``L_g`` on images, ``R_g`` on actions, see :mod:`sb3_symvd.symmetry`):
 
-* actor: ``pi(. | L_g s) = R_g pi(. | s)`` exactly. The (dx, dy) mean is a standard-representation output, the other
-  means are invariant; the planar log-stds come from one regular field ``psi`` (``log sigma_x`` from
-  ``psi_0 + psi_2``, ``log sigma_y`` from ``psi_1 + psi_3``), so they swap under a 90 degree turn as the rotated
-  Gaussian's do; the other log-stds are invariant. tanh squashing commutes with 90 degree turns of the box.
+* actor: ``pi(. | L_g s) = R_g pi(. | s)`` exactly. The (dx, dy) mean is a standard-representation output, dtheta's
+  is a sign (pseudo-scalar) output under reflections (D4), the other means are invariant; the planar log-stds come
+  from one regular field ``psi`` (``log sigma_x`` from the elements with an even number of quarter turns, C4:
+  ``psi_0 + psi_2``, ``log sigma_y`` from the odd ones, ``psi_1 + psi_3``), so they swap under a 90 degree turn as
+  the rotated Gaussian's do; the other log-stds are invariant. tanh squashing commutes with 90 degree turns and
+  reflections of the box.
 * critic: ``Q_i(L_g s, R_g a) = Q_i(s, a)`` for each of the ``n_critics`` heads.
+
+``group="C8"`` adds eighth turns: the planar Gaussian is isotropic (no axis-aligned one is equivariant under 45
+degrees), the heads are exact on the group axis, and the encoder is approximate (bilinear resampling); tanh squashing
+does not commute with a 45 degree turn of the box, so only the pre-squash Gaussian is (approximately) equivariant.
 
 The encoders (``encoder="reference"`` or ``"strided"``, both exact on the pixel grid) are in
 :mod:`sb3_symvd.common.torch_layers`. ``Dict`` observations (SB3's ``MultiInputPolicy`` case) go through
@@ -31,9 +37,9 @@ from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 
 from sb3_symvd.common.equivariant import (
-    N_ROT,
     GroupPool,
     RegularLinear,
+    RegularToSign,
     RegularToStandard,
     RegularToTrivial,
     StandardTrivialToRegular,
@@ -45,9 +51,10 @@ from sb3_symvd.common.torch_layers import (
     check_image_space,
     encoder_spec,
     find_image_key,
+    network_group,
     resolve_fields,
 )
-from sb3_symvd.symmetry import BULLETARM_LAYOUT, ActionLayout, SymmetryGroup
+from sb3_symvd.symmetry import BULLETARM_LAYOUT, C4, ActionLayout, SymmetryGroup
 
 # The encoders lived here before common/torch_layers.py; these names stay importable from this module.
 __all__ = [
@@ -140,43 +147,56 @@ def check_action_space(action_space: spaces.Space, layout: ActionLayout) -> None
         )
 
 
-def _regular_mlp(in_fields: int, widths: list[int], activation_fn: type[nn.Module]) -> tuple[nn.Sequential, int]:
+def _regular_mlp(
+    in_fields: int, widths: list[int], activation_fn: type[nn.Module], group: SymmetryGroup
+) -> tuple[nn.Sequential, int]:
     layers: list[nn.Module] = []
     for width in widths:
-        layers += [RegularLinear(in_fields, width), activation_fn()]
+        layers += [RegularLinear(in_fields, width, group=group), activation_fn()]
         in_fields = width
     return nn.Sequential(*layers), in_fields
 
 
 class _LayoutHead(nn.Module):
-    """Assemble a standard pair (at ``layout.planar``) and invariant outputs (elsewhere) into ``(B, d)``."""
+    """Assemble a standard pair (at ``layout.planar``), the pseudo-scalars (``group.pseudo_scalars``, when a
+    ``pseudo`` module is given: the mean's dtheta under D4) and invariant outputs (elsewhere) into ``(B, d)``."""
 
-    def __init__(self, in_fields: int, layout: ActionLayout, planar: nn.Module):
+    def __init__(self, in_fields: int, group: SymmetryGroup, planar: nn.Module, pseudo: nn.Module | None = None):
         super().__init__()
-        self.planar = planar
-        self.trivial = RegularToTrivial(in_fields, layout.dim - 2)
-        others = [i for i in range(layout.dim) if i not in layout.planar]
-        order = [*layout.planar, *others]
+        layout = group.layout
+        signed = group.pseudo_scalars if pseudo is not None else ()
+        others = [i for i in range(layout.dim) if i not in layout.planar and i not in signed]
+        self.planar, self.pseudo = planar, pseudo
+        self.trivial = RegularToTrivial(in_fields, len(others), group=group)
+        order = [*layout.planar, *signed, *others]
         self.register_buffer("inverse_order", th.tensor([order.index(i) for i in range(layout.dim)]), persistent=False)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return th.cat([self.planar(x), self.trivial(x)], dim=1).index_select(1, self.inverse_order)
+        parts = [self.planar(x), *([] if self.pseudo is None else [self.pseudo(x)]), self.trivial(x)]
+        return th.cat(parts, dim=1).index_select(1, self.inverse_order)
 
 
 class SwappingLogStd(nn.Module):
-    """One regular field ``psi`` -> ``(log sigma_x, log sigma_y) = (psi_0 + psi_2, psi_1 + psi_3) / 2``.
+    """One regular field ``psi`` -> ``(log sigma_x, log sigma_y)``, the means of ``psi`` over the elements with an even
+    and with an odd number of quarter turns (C4: ``(psi_0 + psi_2, psi_1 + psi_3) / 2``).
 
-    A 90 degree turn shifts ``psi`` by one rotation, which swaps the two outputs, as it swaps the variances of a
-    rotated axis-aligned Gaussian; a 180 degree turn leaves them.
+    An odd number of quarter turns swaps the two sets of elements and so the outputs, as it swaps the variances of a
+    rotated axis-aligned Gaussian; even turns and reflections leave them. Under a group with eighth turns (C8) no
+    axis-aligned Gaussian is equivariant: both outputs are the mean over all elements (an isotropic planar Gaussian).
     """
 
-    def __init__(self, in_fields: int):
+    def __init__(self, in_fields: int, group: SymmetryGroup = C4):
         super().__init__()
-        self.psi = RegularLinear(in_fields, 1)
+        self.psi = RegularLinear(in_fields, 1, group=group)
+        turns = [group.quarter_turns(h) for h in group.elements]
+        if None in turns:
+            axes = [list(range(group.order))] * 2
+        else:
+            axes = [[i for i, t in enumerate(turns) if t % 2 == parity] for parity in (0, 1)]
+        self.register_buffer("axes", th.tensor(axes), persistent=False)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        psi = self.psi(x)
-        return 0.5 * th.stack([psi[:, 0] + psi[:, 2], psi[:, 1] + psi[:, 3]], dim=1)
+        return self.psi(x)[:, self.axes].mean(dim=-1)
 
 
 def extract_features_reusing_last(
@@ -202,28 +222,29 @@ def extract_features_reusing_last(
 
 
 class TiedSdeLogStd(nn.Module):
-    """The gSDE log-std matrix ``(4 F, d)`` (``(4 F, 1)`` without ``full_std``), tied so that gSDE is exactly
-    equivariant: one value per regular field (shared by its 4 rotations), and one column shared by ``(dx, dy)``.
+    """The gSDE log-std matrix ``(|G| F, d)`` (``(|G| F, 1)`` without ``full_std``), tied so that gSDE is exactly
+    equivariant: one value per regular field (shared by its ``|G|`` elements), and one column shared by ``(dx, dy)``.
 
-    gSDE draws ``noise = z(s) @ W`` with ``W_ij ~ N(0, std_ij^2)``, so ``Var(noise_j) = sum_i z_i(s)^2 std_ij^2``. A
-    turn permutes the rotations of each field of ``z``, which leaves these variances unchanged, and the planar pair
-    has equal variances: an isotropic planar Gaussian around an equivariant mean is equivariant. (One drawn ``W``
-    is not; the distribution is.)
+    gSDE draws ``noise = z(s) @ W`` with ``W_ij ~ N(0, std_ij^2)``, so ``Var(noise_j) = sum_i z_i(s)^2 std_ij^2``. An
+    element permutes the entries of each field of ``z``, which leaves these variances unchanged, and the planar pair
+    has equal variances: an isotropic planar Gaussian around an equivariant mean is equivariant (and a zero-mean
+    noise is symmetric under dtheta's sign flip). (One drawn ``W`` is not; the distribution is.)
     """
 
-    def __init__(self, fields: int, layout: ActionLayout, full_std: bool, log_std_init: float):
+    def __init__(self, fields: int, group: SymmetryGroup, full_std: bool, log_std_init: float):
         super().__init__()
+        layout, self.order = group.layout, group.order
         others = [i for i in range(layout.dim) if i not in layout.planar]
         columns = [0 if i in layout.planar else 1 + others.index(i) for i in range(layout.dim)] if full_std else [0]
         self.register_buffer("columns", th.tensor(columns), persistent=False)
         self.free = nn.Parameter(th.full((fields, len(others) + 1 if full_std else 1), float(log_std_init)))
 
     def forward(self) -> th.Tensor:
-        return self.free.repeat_interleave(N_ROT, dim=0).index_select(1, self.columns)
+        return self.free.repeat_interleave(self.order, dim=0).index_select(1, self.columns)
 
 
 class EquiActor(Actor):
-    """SAC actor whose squashed Gaussian is exactly C4-equivariant (see the module docstring).
+    """SAC actor whose squashed Gaussian is exactly equivariant under ``group`` (see the module docstring).
 
     ``net_arch`` lists the widths (regular fields) of hidden 1x1 layers between the encoder and the heads. With
     ``use_sde=True`` the exploration is gSDE on the regular features with a :class:`TiedSdeLogStd`.
@@ -239,22 +260,26 @@ class EquiActor(Actor):
         activation_fn: type[nn.Module] = nn.ReLU,
         use_sde: bool = False,
         layout: ActionLayout = BULLETARM_LAYOUT,
+        group: str = "C4",
         **kwargs: Any,
     ):
         # SB3 builds its unstructured heads (use_sde=False); they are replaced by the equivariant ones below.
         super().__init__(observation_space, action_space, [], features_extractor, features_dim, activation_fn, **kwargs)
         self.net_arch, self.layout, self.use_sde = net_arch, layout, use_sde
-        self.latent_pi, fields = _regular_mlp(features_dim // N_ROT, net_arch, activation_fn)
-        self.mu = _LayoutHead(fields, layout, RegularToStandard(fields, 1))
+        self.group = network_group(group, layout)
+        self.latent_pi, fields = _regular_mlp(features_dim // self.group.order, net_arch, activation_fn, self.group)
+        n_pseudo = len(self.group.pseudo_scalars)
+        pseudo = RegularToSign(fields, n_pseudo, group=self.group) if n_pseudo else None
+        self.mu = _LayoutHead(fields, self.group, RegularToStandard(fields, 1, group=self.group), pseudo)
         if not use_sde:
-            self.log_std = _LayoutHead(fields, layout, SwappingLogStd(fields))
+            self.log_std = _LayoutHead(fields, self.group, SwappingLogStd(fields, self.group))
             return
         del self.log_std
         self.action_dist = StateDependentNoiseDistribution(
             layout.dim, full_std=self.full_std, use_expln=self.use_expln, learn_features=True, squash_output=True
         )
-        self.action_dist.latent_sde_dim = N_ROT * fields
-        self.sde_log_std = TiedSdeLogStd(fields, layout, self.full_std, self.log_std_init)
+        self.action_dist.latent_sde_dim = self.group.order * fields
+        self.sde_log_std = TiedSdeLogStd(fields, self.group, self.full_std, self.log_std_init)
         if self.clip_mean > 0.0:  # SB3's clipping; elementwise and symmetric, so it commutes with R_g
             self.mu = nn.Sequential(self.mu, nn.Hardtanh(min_val=-self.clip_mean, max_val=self.clip_mean))
         self.reset_noise()
@@ -266,28 +291,31 @@ class EquiActor(Actor):
         return self.sde_log_std() if self.use_sde else self._modules["log_std"]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        return {**super()._get_constructor_parameters(), "layout": self.layout}
+        return {**super()._get_constructor_parameters(), "layout": self.layout, "group": self.group.name}
 
     def extract_features(self, obs: th.Tensor, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
         return extract_features_reusing_last(self, obs, features_extractor)
 
 
 class InvariantQHead(nn.Module):
-    """``(B, 4 F + d)`` = [regular features, action] -> ``(B, 1)``, invariant under ``(L_g s, R_g a)``.
+    """``(B, |G| F + d)`` = [regular features, action] -> ``(B, 1)``, invariant under ``(L_g s, R_g a)``.
 
-    The action enters as standard ⊕ trivial fields through :class:`StandardTrivialToRegular`.
+    The action enters as standard ⊕ sign ⊕ trivial fields through :class:`StandardTrivialToRegular`.
     """
 
-    def __init__(self, in_fields: int, layout: ActionLayout, net_arch: list[int], activation_fn: type[nn.Module]):
+    def __init__(self, in_fields: int, group: SymmetryGroup, net_arch: list[int], activation_fn: type[nn.Module]):
         super().__init__()
         if not net_arch:
             raise ValueError("the critic net_arch needs at least one width (the layer that merges the action)")
-        self.features_dim = N_ROT * in_fields
-        self.merge_features = RegularLinear(in_fields, net_arch[0], bias=False)
-        self.merge_action = StandardTrivialToRegular(layout.dim, layout.planar, net_arch[0])
+        layout = group.layout
+        self.features_dim = group.order * in_fields
+        self.merge_features = RegularLinear(in_fields, net_arch[0], bias=False, group=group)
+        self.merge_action = StandardTrivialToRegular(
+            layout.dim, layout.planar, net_arch[0], group=group, pseudo_scalars=group.pseudo_scalars
+        )
         self.activation = activation_fn()
-        self.hidden, fields = _regular_mlp(net_arch[0], net_arch[1:], activation_fn)
-        self.pool = GroupPool()
+        self.hidden, fields = _regular_mlp(net_arch[0], net_arch[1:], activation_fn, group)
+        self.pool = GroupPool(group)
         self.out = nn.Linear(fields, 1)
 
     def forward(self, features_actions: th.Tensor) -> th.Tensor:
@@ -297,7 +325,7 @@ class InvariantQHead(nn.Module):
 
 
 class EquiCritic(ContinuousCritic):
-    """Twin (``n_critics``) invariant critic on a C4-equivariant encoder; SB3's ``forward``/``q1_forward``."""
+    """Twin (``n_critics``) invariant critic on an equivariant encoder; SB3's ``forward``/``q1_forward``."""
 
     def __init__(
         self,
@@ -311,6 +339,7 @@ class EquiCritic(ContinuousCritic):
         n_critics: int = 2,
         share_features_extractor: bool = True,
         layout: ActionLayout = BULLETARM_LAYOUT,
+        group: str = "C4",
     ):
         super().__init__(
             observation_space,
@@ -323,9 +352,10 @@ class EquiCritic(ContinuousCritic):
             n_critics,
             share_features_extractor,
         )
+        self.group = network_group(group, layout)
         self.q_networks = []
         for idx in range(n_critics):
-            q_net = InvariantQHead(features_dim // N_ROT, layout, net_arch, activation_fn)
+            q_net = InvariantQHead(features_dim // self.group.order, self.group, net_arch, activation_fn)
             self.add_module(f"qf{idx}", q_net)
             self.q_networks.append(q_net)
 
@@ -334,16 +364,20 @@ class EquiCritic(ContinuousCritic):
 
 
 class EquiCnnPolicy(SACPolicy):
-    """SAC policy with a C4-equivariant actor and an invariant twin critic (module docstring has the details).
+    """SAC policy with an equivariant actor and an invariant twin critic (module docstring has the details).
 
     Observations: a square ``(C, S, S)`` image ``Box``, or a ``Dict`` with one such image and invariant other keys
     (then the default encoder is :class:`EquiCombinedExtractor`; alias ``"EquiMultiInputPolicy"``).
 
     :param n_hidden: ``n``, regular fields of the encoder output (default 64, the reference Equi-SAC's);
-        SB3's ``features_extractor_kwargs=dict(features_dim=d)`` sets ``n = d / 4`` instead (``d`` a multiple of 4).
+        SB3's ``features_extractor_kwargs=dict(features_dim=d)`` sets ``n = d / |G|`` instead (``d`` a multiple of
+        ``|G|``, 4 for C4).
     :param encoder: ``"reference"`` or ``"strided"`` (see :func:`encoder_spec`).
     :param image_size: if given, the image side the encoder is built for; must match the observation space.
     :param action_layout: the action layout (default ``[p, dx, dy, dz, dtheta]``).
+    :param group: the symmetry group: ``"C4"`` (default, the paper's), ``"D4"`` (adds reflections, exact) or ``"C8"``
+        (eighth turns, approximate), see :data:`~sb3_symvd.common.torch_layers.SUPPORTED_GROUPS`; saved with the model.
+        ``symmetry_group`` is its :class:`~sb3_symvd.symmetry.SymmetryGroup` (SymVDSAC's mask and orbit targets).
     :param channels_last: convolutions in channels-last memory format (default; faster on CPU).
     :param net_arch: hidden widths in regular fields, ``dict(pi=[...], qf=[...])`` or one list for both;
         default ``dict(pi=[], qf=[n_hidden])`` (the reference: 1x1 heads; the critic merges the action into
@@ -368,9 +402,16 @@ class EquiCnnPolicy(SACPolicy):
         net_arch: list[int] | dict[str, list[int]] | None = None,
         features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         features_extractor_kwargs: dict[str, Any] | None = None,
+        group: str | SymmetryGroup = "C4",
         **kwargs: Any,
     ):
+        self.symmetry_group = network_group(group, action_layout)
         extractor_kwargs = dict(features_extractor_kwargs or {})
+        extractor_group = network_group(extractor_kwargs.setdefault("group", self.symmetry_group.name)).name
+        if extractor_group != self.symmetry_group.name:
+            raise ValueError(
+                f"group={group!r} but features_extractor_kwargs group={extractor_group!r}: pass one of them"
+            )
         _, side = check_image_space(_image_space(observation_space, extractor_kwargs.get("image_key")))
         if image_size is not None and image_size != side:
             raise ValueError(f"policy_kwargs image_size={image_size} but the observations are {side}x{side}")
@@ -388,13 +429,14 @@ class EquiCnnPolicy(SACPolicy):
                 f"n_hidden={n_hidden} but features_extractor_kwargs n_hidden={extractor_n_hidden}: pass one of them"
             )
         fields = resolve_fields(
-            extractor_n_hidden if n_hidden is None else n_hidden, extractor_kwargs.pop("features_dim", None)
+            extractor_n_hidden if n_hidden is None else n_hidden,
+            extractor_kwargs.pop("features_dim", None),
+            self.symmetry_group.order,
         )
         extractor_kwargs.update(n_hidden=fields)
         self.encoder = extractor_kwargs.setdefault("encoder", encoder)
         self.channels_last = extractor_kwargs.setdefault("channels_last", channels_last)
         self.n_hidden, self.image_size, self.action_layout = fields, side, action_layout
-        self.symmetry_group = SymmetryGroup(N_ROT, layout=action_layout)
         super().__init__(
             observation_space,
             action_space,
@@ -407,11 +449,11 @@ class EquiCnnPolicy(SACPolicy):
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> EquiActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        return EquiActor(**actor_kwargs, layout=self.action_layout).to(self.device)
+        return EquiActor(**actor_kwargs, layout=self.action_layout, group=self.symmetry_group.name).to(self.device)
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> EquiCritic:
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
-        return EquiCritic(**critic_kwargs, layout=self.action_layout).to(self.device)
+        return EquiCritic(**critic_kwargs, layout=self.action_layout, group=self.symmetry_group.name).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -422,6 +464,7 @@ class EquiCnnPolicy(SACPolicy):
             action_layout=self.action_layout,
             channels_last=self.channels_last,
             share_features_extractor=self.share_features_extractor,
+            group=self.symmetry_group.name,
         )
         return data
 
