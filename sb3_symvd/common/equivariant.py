@@ -34,9 +34,6 @@ from torch import nn
 
 from sb3_symvd.symmetry import C4, SymmetryGroup
 
-#: Order of the default group (C4); the layers take the order of their ``group``.
-N_ROT = C4.order
-
 
 class ExpandedFilter(nn.Module):
     """Base for layers whose filter is a fixed signed selection of free parameters (see the module docstring).
