@@ -201,10 +201,19 @@ def test_offline_teacher_keeps_the_first_confirmation_in_band_and_takes_no_env_s
 def test_offline_teacher_stops_once_past_the_band_and_reports_a_miss():
     # a target below every reward: each screen lies above the window, so training stops after `patience` of them
     _, result = train_offline_teacher(
-        "td3bc", ToyReachGraspEnv, target=-0.5, screen_margin=0.1, patience=2, **offline()
+        "td3bc", ToyReachGraspEnv, target=-0.5, screen_margin=0.1, patience=2, max_refinements=0, **offline()
     )
     assert not result.in_band and result.gradient_steps == 10 and len(result.evaluations) == 2
     assert all(evaluation.confirmed_reward is None for evaluation in result.evaluations)
+
+
+def test_offline_teacher_past_the_band_goes_back_and_evaluates_more_often():
+    _, result = train_offline_teacher(
+        "td3bc", ToyReachGraspEnv, target=-0.5, screen_margin=0.1, patience=2, max_refinements=1, **offline()
+    )
+    # 5, 10 above -> back to the last checkpoint below (0 updates), every 5 // 5 = 1 update: 1, 2 above -> stop
+    assert [evaluation.gradient_steps for evaluation in result.evaluations] == [5, 10, 1, 2]
+    assert result.gradient_steps == 2 and not result.in_band
 
 
 def test_offline_teacher_without_a_confirmation_runs_to_the_budget():

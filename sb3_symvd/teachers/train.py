@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -203,7 +204,9 @@ def train_offline_teacher(
     n_screen_episodes: int = 20,
     screen_margin: float = 0.15,
     n_final_episodes: int = 100,
-    patience: int = 3,
+    patience: int = 2,
+    max_refinements: int = 2,
+    refine_factor: int = 5,
     seed: int = 0,
     env_kwargs: dict[str, Any] | None = None,
     algo_kwargs: dict[str, Any] | None = None,
@@ -218,9 +221,12 @@ def train_offline_teacher(
     the deterministic policy is screened over ``n_screen_episodes`` (the same seeded episodes each time, from
     ``seed + 10_000``); a screen within ``screen_margin`` of the target is confirmed over ``n_final_episodes``
     (seeds from ``seed + 20_000``); the first confirmation within ``tolerance`` stops training and is the teacher.
-    Training also stops after ``max_gradient_steps`` or once ``patience`` screens in a row lie above the band's
-    screening window (the policy has passed the target); then the confirmed checkpoint closest to the target is
-    kept (``in_band`` False when it is outside the band, or the last one when nothing was confirmed).
+    A policy can pass the band between two evaluations (reaching jumps from 0.2 to 1.0 in 250 updates): once
+    ``patience`` evaluations in a row lie above it (a screen above the window, or a confirmation above the band),
+    training goes back to the last checkpoint below the band (weights and optimizer states) and goes on evaluating
+    ``refine_factor`` times as often, at most ``max_refinements`` times. Training also stops after
+    ``max_gradient_steps`` updates (counted along the kept path); then the confirmed checkpoint closest to the
+    target is kept (``in_band`` False when it is outside the band; the last weights when nothing was confirmed).
 
     :return: the model (with the kept weights) and the result; with ``save_path`` the model and its sidecar.
     """
@@ -240,29 +246,43 @@ def train_offline_teacher(
         return evaluate_teacher(PolicyTeacher(model), episodes, n_episodes)
 
     evaluations: list[BandEvaluation] = []
-    kept: tuple[float, EvaluationResult, int, dict[str, Any]] | None = None  # (|distance|, result, steps, weights)
-    above = 0
+    kept: tuple[float, EvaluationResult, int, dict[str, Any]] | None = None  # (|distance|, result, steps, params)
+    below = (0, copy.deepcopy(model.get_parameters()))  # the last checkpoint measured below the band
+    interval, above, refinements = eval_every, 0, 0
     while model._n_updates < max_gradient_steps:
-        model.train(gradient_steps=eval_every, batch_size=model.batch_size)
+        model.train(gradient_steps=interval, batch_size=model.batch_size)
         steps = model._n_updates
         screen = measure(seed + 10_000, n_screen_episodes).mean_reward
         evaluation = BandEvaluation(steps, screen)
         evaluations.append(evaluation)
-        above = above + 1 if screen > target + screen_margin else 0
-        if abs(screen - target) <= screen_margin:
+        position = np.sign(screen - target) if abs(screen - target) > screen_margin else 0
+        if position == 0:
             confirmation = measure(seed + 20_000, n_final_episodes)
             evaluation.confirmed_reward = confirmation.mean_reward
             distance = abs(confirmation.mean_reward - target)
             if kept is None or distance < kept[0]:
-                kept = (distance, confirmation, steps, copy.deepcopy(model.policy.state_dict()))
+                kept = (distance, confirmation, steps, copy.deepcopy(model.get_parameters()))
+            position = np.sign(confirmation.mean_reward - target) if distance > tolerance else 0
         if verbose >= 1:
             print(f"{steps} updates: screen {screen:.3f}, confirmed {evaluation.confirmed_reward}", flush=True)
-        if (kept is not None and kept[0] <= tolerance) or above >= patience:
+        if position == 0:
             break
+        if position < 0:
+            below, above = (steps, copy.deepcopy(model.get_parameters())), 0
+            continue
+        above += 1
+        if above >= patience:  # past the band between two evaluations: back to the last one below it, look closer
+            if refinements == max_refinements or interval == 1:
+                break
+            model._n_updates = below[0]
+            model.set_parameters(copy.deepcopy(below[1]))
+            interval, above, refinements = max(interval // refine_factor, 1), 0, refinements + 1
+            if verbose >= 1:
+                print(f"passed the band: back to {below[0]} updates, evaluating every {interval}", flush=True)
     if kept is None:  # never near the target: the last weights, measured
-        kept = (float("nan"), measure(seed + 20_000, n_final_episodes), model._n_updates, model.policy.state_dict())
-    _, confirmation, steps, weights = kept
-    model.policy.load_state_dict(weights)
+        kept = (float("nan"), measure(seed + 20_000, n_final_episodes), model._n_updates, model.get_parameters())
+    _, confirmation, steps, parameters = kept
+    model.set_parameters(parameters)
     fresh = measure(seed + 30_000, n_final_episodes)
     result = OfflineTeacherResult(
         algo=algo,
@@ -300,12 +320,12 @@ TEACHER_ENV_KWARGS: dict[str, Any] = {"obs_size": 64, "max_episode_steps": 50}
 #: The target reward of each task's teacher: the paper's 0.4, and for stacking its stronger ~0.62 teacher.
 TEACHER_TARGETS: dict[str, float] = {"block_stacking": 0.62}
 DEFAULT_TEACHER_TARGET = 0.4
-#: TD3+BC on 500 planner demonstrations: DrQ's encoder at a CPU size (16 channels, strides 2-2-2-1: ~0.04 s an
-#: update of batch 64 at 64x64 on one core) and small heads, so a checkpoint stays ~2 MB.
+#: TD3+BC on 500 planner demonstrations: DrQ's encoder at a CPU size (16 channels, strides 2-2-2-1: ~0.04 s of
+#: one core an update of batch 64 at 64x64) and small heads, so a checkpoint stays ~2 MB; TD3's learning rate.
 TD3BC_TEACHER_KWARGS: dict[str, Any] = {
     "n_demo_episodes": 500,
     "batch_size": 64,
-    "learning_rate": 3e-4,
+    "learning_rate": 1e-3,
     "policy_kwargs": {"net_arch": [128, 128], "features_extractor_kwargs": {"channels": 16, "strides": [2, 2, 2, 1]}},
 }
 SUMMARY_COLUMNS = (
