@@ -28,7 +28,7 @@ from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_symvd.envs import TASK_TABLE
+from sb3_symvd.envs import TASK_TABLE, Task
 from sb3_symvd.envs import env_id as env_id_of
 from sb3_symvd.teachers.evaluation import EvaluationResult, evaluate_teacher, make_seeded_vec_env
 from sb3_symvd.teachers.policy import PolicyTeacher, algorithm_class, teacher_metadata_path
@@ -344,9 +344,14 @@ SUMMARY_COLUMNS = (
 )
 
 
+def _task(name: str) -> Task:
+    """The task table's entry of a task given by any name ``sb3_symvd.envs.env_id`` accepts."""
+    return TASK_TABLE[env_id_of(name).removeprefix("symvd/").removesuffix("-v0")]
+
+
 def learned_teacher_path(task: str, method: str = "td3bc", root: str | Path = TEACHERS_DIR) -> Path:
-    """``<root>/<task_key>/<method>.zip`` of a task given by any name ``env_id`` accepts."""
-    return Path(root) / TASK_TABLE[env_id_of(task).removeprefix("symvd/").removesuffix("-v0")].key / f"{method}.zip"
+    """``<root>/<task_key>/<method>.zip`` of a task given by any name ``sb3_symvd.envs.env_id`` accepts."""
+    return Path(root) / _task(task).key / f"{method}.zip"
 
 
 def learned_teacher_spec(task: str, method: str = "td3bc", root: str | Path = TEACHERS_DIR) -> dict[str, Any]:
@@ -411,10 +416,8 @@ def train_all(
     """
     if method != "td3bc":
         raise ValueError(f"train_all trains td3bc teachers (offline on demonstrations), got {method!r}")
-    names = [env_id_of(task) for task in tasks] if tasks else [task.id for task in TASK_TABLE.values()]
     results = []
-    for task_id in names:
-        task = TASK_TABLE[task_id.removeprefix("symvd/").removesuffix("-v0")]
+    for task in [_task(name) for name in tasks] if tasks else list(TASK_TABLE.values()):
         path = learned_teacher_path(task.key, method, root)
         if teacher_metadata_path(path).exists() and not force:
             if verbose >= 1:
@@ -424,7 +427,7 @@ def train_all(
             print(f"{task.key}: training {method} towards {TEACHER_TARGETS.get(task.key, DEFAULT_TEACHER_TARGET)}")
         _, result = train_offline_teacher(
             method,
-            task_id,
+            task.id,
             target=TEACHER_TARGETS.get(task.key, DEFAULT_TEACHER_TARGET),
             seed=seed,
             env_kwargs=dict(TEACHER_ENV_KWARGS),
