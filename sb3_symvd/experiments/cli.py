@@ -7,7 +7,11 @@ Examples (one command per figure)::
     python -m sb3_symvd.experiments generalisation --tasks block_reaching --seeds 3
     python -m sb3_symvd.experiments plot --results results/cpu/distillation.csv
 
+A sweep prints its estimated CPU time first, then shows runs done / running / failed, the latest evaluation of each
+running run and the ETA: a live table in a terminal, log lines (a status block every --heartbeat seconds) otherwise.
+
 Exit status: 0 when every run finished, 1 when a run failed after its retries, 2 for bad input (before any run),
+3 when runs were skipped as busy (another live process writes them: its results are not in this CSV yet),
 130 when Ctrl-C stopped the sweep (the interrupted runs restart from scratch on the next call).
 """
 
@@ -24,6 +28,7 @@ from typing import Any
 from sb3_symvd.common.cli import HelpFormatter, plain
 from sb3_symvd.common.hyperparams import check_hyperparams
 from sb3_symvd.experiments.configs import EXPERIMENTS, PRESETS, Preset, get_preset
+from sb3_symvd.experiments.monitor import DISPLAYS
 from sb3_symvd.experiments.plan import collect, collect_final_evals, plan_runs
 from sb3_symvd.experiments.plotting import (
     generalisation_table,
@@ -92,6 +97,15 @@ def _add_sweep_arguments(parser: argparse.ArgumentParser, default_tasks: list[st
     parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (local backend)")
     parser.add_argument("--retries", type=int, default=1, help="retries of a failed run")
     parser.add_argument("--ray-address", default=None, help="Ray cluster address (ray backend; default: local)")
+    parser.add_argument(
+        "--display",
+        choices=DISPLAYS,
+        default="auto",
+        help="live table (rich), log lines (plain), or rich on a terminal",
+    )
+    parser.add_argument(
+        "--heartbeat", type=float, default=300.0, help="plain display: seconds between status blocks (0: none)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -151,7 +165,13 @@ def _sweep_and_collect(args, experiment: str, **plan_kwargs):
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     specs = plan_runs(experiment, args.tasks, seeds, preset, out, configs=args.configs, **plan_kwargs)
     report = sweep(
-        specs, backend=args.backend, workers=args.workers, retries=args.retries, ray_address=args.ray_address
+        specs,
+        backend=args.backend,
+        workers=args.workers,
+        retries=args.retries,
+        ray_address=args.ray_address,
+        display=args.display,
+        heartbeat_s=args.heartbeat,
     )
     print(report.summary())
     frame = collect(specs)
@@ -162,10 +182,13 @@ def _sweep_and_collect(args, experiment: str, **plan_kwargs):
 
 
 def exit_status(report) -> int:
-    """0: every run finished; 130: Ctrl-C stopped the sweep; 1: a run failed after its retries."""
+    """0: every run finished; 130: Ctrl-C stopped the sweep; 1: a run failed after its retries; 3: runs were left
+    to another live process (busy), so the results are incomplete."""
     if report.interrupted:
         return 130
-    return 0 if report.ok else 1
+    if not report.ok:
+        return 1
+    return 3 if report.busy else 0
 
 
 def main(argv: list[str] | None = None) -> int:

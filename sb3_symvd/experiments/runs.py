@@ -235,7 +235,7 @@ def _run_locked(spec: RunSpec) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "spec.json").write_text(json.dumps(spec.to_json(), indent=2, default=str))
 
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     env = make_env(spec, spec.preset.n_envs, spec.seed)
     eval_env = make_env(spec, 1, spec.seed + 10_000)
     try:
@@ -256,6 +256,7 @@ def _run_locked(spec: RunSpec) -> dict[str, Any]:
         "final_step": recorder.rows[-1]["step"],
         "train_wall_clock": recorder.rows[-1]["wall_clock"],
         "total_wall_clock": round(time.perf_counter() - started, 3),
+        "cpu_seconds": round(time.process_time() - cpu_started, 3),  # the run's process: what the ETA prices
         "final_eval": final,
     }
     (run_dir / "done.json").write_text(json.dumps(summary, indent=2))

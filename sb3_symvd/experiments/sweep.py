@@ -13,6 +13,11 @@ of memory, SIGKILL) fails only the run it held. Workers die with the sweep: on L
 SIGKILL when its parent dies (``PR_SET_PDEATHSIG``), elsewhere a watchdog thread exits when the parent is gone.
 Ctrl-C (SIGINT to the sweep) stops the workers and reports one line per interrupted run; the workers ignore
 SIGINT themselves, so a terminal's Ctrl-C reaches only the sweep.
+
+Watching: before the first run the sweep prints its estimated CPU time and wall-clock (per-step costs measured on its
+finished runs, :mod:`sb3_symvd.experiments.estimate`); while it runs, a display (:mod:`sb3_symvd.experiments.monitor`:
+a live ``rich`` table in a terminal, log lines otherwise) shows runs done / running / failed, the latest evaluation
+of each running run and the ETA.
 """
 
 from __future__ import annotations
@@ -26,11 +31,13 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
+from sb3_symvd.experiments.estimate import CostModel, estimate_text
+from sb3_symvd.experiments.monitor import PlainDisplay, RichDisplay, SweepMonitor, make_display
 from sb3_symvd.experiments.runs import RunSpec, run_one
 
 BACKENDS = ("local", "serial", "ray")
@@ -66,6 +73,11 @@ class SweepReport:
     def ok(self) -> bool:
         return not self.failed and not self.interrupted
 
+    @property
+    def complete(self) -> bool:
+        """Every run is finished: none failed, was interrupted, or was left to another live process (busy)."""
+        return self.ok and not self.busy
+
     def summary(self) -> str:
         counts = [f"{len(self.completed)} completed", f"{len(self.skipped)} skipped (already done)"]
         if self.busy:
@@ -75,6 +87,11 @@ class SweepReport:
             counts.append(f"{len(self.interrupted)} interrupted")
         lines = [", ".join(counts)]
         lines += [f"  BUSY {name}: {owner}" for name, owner in self.busy.items()]
+        if self.busy:
+            lines.append(
+                f"  results incomplete: {len(self.busy)} busy run(s) are not in this sweep's results; "
+                "rerun the same command once their writer has finished"
+            )
         lines += [f"  FAILED {name} after {self.attempts[name]} attempt(s): {err}" for name, err in self.failed.items()]
         lines += [f"  INTERRUPTED {name}: restarts from scratch on the next run" for name in self.interrupted]
         return "\n".join(lines)
@@ -141,9 +158,16 @@ def _exit_reason(exitcode: int | None) -> str:
     return f"exit code {exitcode}"
 
 
-def run_local(specs: list[RunSpec], workers: int) -> Iterator[tuple[RunSpec, Outcome]]:
+def _ignore(spec: RunSpec) -> None:
+    pass
+
+
+def run_local(
+    specs: list[RunSpec], workers: int, on_start: Callable[[RunSpec], None] = _ignore
+) -> Iterator[tuple[RunSpec, Outcome]]:
     """Runs ``specs`` in at most ``workers`` spawned processes at a time (one fresh process per run, one torch
-    thread each). Yields each run's summary or error as it finishes; a worker's death fails only its own run."""
+    thread each). Yields each run's summary or error as it finishes; a worker's death fails only its own run;
+    ``on_start(spec)`` is called as each worker starts."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     context = mp.get_context("spawn")
@@ -160,6 +184,7 @@ def run_local(specs: list[RunSpec], workers: int) -> Iterator[tuple[RunSpec, Out
                     process.start()
                 send.close()  # the worker holds the only writing end: EOF on the pipe means it is gone
                 running[process.sentinel] = _Worker(spec, process, receive)
+                on_start(spec)
             ready = wait([*running, *(w.results for w in running.values() if w.message is None)])
             for worker in running.values():
                 if worker.message is None and worker.results in ready:
@@ -212,9 +237,12 @@ class _RemoteError(Exception):
 
 
 # ------------------------------------------------------------------------------------------- serial and Ray
-def run_serial(specs: list[RunSpec]) -> Iterator[tuple[RunSpec, Outcome]]:
+def run_serial(
+    specs: list[RunSpec], on_start: Callable[[RunSpec], None] = _ignore
+) -> Iterator[tuple[RunSpec, Outcome]]:
     """Runs ``specs`` one after the other in this process (debugging, notebooks)."""
     for spec in specs:
+        on_start(spec)
         try:
             yield spec, run_one(spec)
         except KeyboardInterrupt:
@@ -225,10 +253,13 @@ def run_serial(specs: list[RunSpec]) -> Iterator[tuple[RunSpec, Outcome]]:
             yield spec, error
 
 
-def run_ray(specs: list[RunSpec], address: str | None = None) -> Iterator[tuple[RunSpec, Outcome]]:
+def run_ray(
+    specs: list[RunSpec], address: str | None = None, on_start: Callable[[RunSpec], None] = _ignore
+) -> Iterator[tuple[RunSpec, Outcome]]:
     """Runs ``specs`` as Ray tasks (one CPU each) on the cluster at ``address`` (``None``: start a local one).
 
-    Run directories must be on storage that every Ray node sees (e.g. a shared file system).
+    Run directories must be on storage that every Ray node sees (e.g. a shared file system). ``on_start`` is
+    called as each task is submitted (Ray decides when it actually starts).
     """
     try:
         import ray
@@ -237,6 +268,8 @@ def run_ray(specs: list[RunSpec], address: str | None = None) -> Iterator[tuple[
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     remote_run = ray.remote(num_cpus=1, max_retries=0)(run_one)
     pending = {remote_run.remote(spec): spec for spec in specs}
+    for spec in specs:
+        on_start(spec)
     while pending:
         (ready,), _ = ray.wait(list(pending), num_returns=1)
         spec = pending.pop(ready)
@@ -260,10 +293,14 @@ def sweep(
     workers: int = 2,
     retries: int = 1,
     ray_address: str | None = None,
-    log: Any = print,
+    log: Callable[[str], Any] = print,
+    display: str = "plain",
+    heartbeat_s: float = 300.0,
 ) -> SweepReport:
     """Runs every spec not yet done; retries failures ``retries`` times; returns what happened.
 
+    Prints the estimated cost first, then shows the sweep on ``display`` (``"plain"``: lines through ``log``, with a
+    status block every ``heartbeat_s`` seconds; ``"rich"``: a live table; ``"auto"``: rich on a terminal).
     Ctrl-C stops the sweep: the runs in flight are listed in ``report.interrupted`` (one log line each) and the
     report is returned; nothing is retried.
     """
@@ -271,6 +308,7 @@ def sweep(
         raise ValueError(f"Unknown backend {backend!r}; expected one of {BACKENDS}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    specs = list(specs)
     report = SweepReport()
     todo: list[RunSpec] = []
     for spec in specs:
@@ -281,25 +319,34 @@ def sweep(
             log(f"  busy   {spec.name}: {report.busy[spec.name]} (skipped; rerun once it has finished)")
         else:
             todo.append(spec)
-    for attempt in range(1, retries + 2):
-        if not todo:
-            break
-        log(f"attempt {attempt}: {len(todo)} run(s) on backend {backend!r}")
-        if backend == "local":
-            outcomes = run_local(todo, min(workers, len(todo)))
-        elif backend == "serial":
-            outcomes = run_serial(todo)
-        else:
-            outcomes = run_ray(todo, ray_address)
-        failed_now: list[RunSpec] = []
-        try:
-            for spec, outcome in outcomes:
-                _record(report, spec, outcome, attempt, failed_now, log)
-        except KeyboardInterrupt:
-            for spec, outcome in _after_interrupt(outcomes):
-                _record(report, spec, outcome, attempt, failed_now, log)
-            return report
-        todo = failed_now
+    parallel = 1 if backend == "serial" else min(workers, max(len(todo), 1))
+    costs = CostModel.from_specs(specs)
+    log(estimate_text(costs, todo, parallel))
+    monitor = SweepMonitor(
+        parallel, costs, lambda: (len(report.completed) + len(report.skipped), len(report.failed), len(report.busy))
+    )
+    monitor.set_total(len(specs))
+    with make_display(display, monitor, log, heartbeat_s) as view:
+        for attempt in range(1, retries + 2):
+            if not todo:
+                break
+            monitor.queue(todo)
+            view.log(f"attempt {attempt}: {len(todo)} run(s) on backend {backend!r}")
+            if backend == "local":
+                outcomes = run_local(todo, min(workers, len(todo)), monitor.started)
+            elif backend == "serial":
+                outcomes = run_serial(todo, monitor.started)
+            else:
+                outcomes = run_ray(todo, ray_address, monitor.started)
+            failed_now: list[RunSpec] = []
+            try:
+                for spec, outcome in outcomes:
+                    _record(report, spec, outcome, attempt, failed_now, monitor, view)
+            except KeyboardInterrupt:
+                for spec, outcome in _after_interrupt(outcomes):
+                    _record(report, spec, outcome, attempt, failed_now, monitor, view)
+                return report
+            todo = failed_now
     return report
 
 
@@ -317,21 +364,29 @@ def _after_interrupt(outcomes: Iterator[tuple[RunSpec, Outcome]]) -> Iterator[tu
 
 
 def _record(
-    report: SweepReport, spec: RunSpec, outcome: Outcome, attempt: int, failed_now: list[RunSpec], log: Any
+    report: SweepReport,
+    spec: RunSpec,
+    outcome: Outcome,
+    attempt: int,
+    failed_now: list[RunSpec],
+    monitor: SweepMonitor,
+    view: PlainDisplay | RichDisplay,
 ) -> None:
-    """Book one run's outcome into ``report`` (and its traceback into ``attempt_<k>.error``)."""
+    """Book one run's outcome into ``report`` (and its traceback into ``attempt_<k>.error``) and show it."""
     report.attempts[spec.name] = attempt
     if isinstance(outcome, Interrupted):
         report.interrupted.append(spec.name)
-        log(f"  interrupted {spec.name} ({outcome}); it restarts from scratch on the next run")
+        line = f"  interrupted {spec.name} ({outcome}); it restarts from scratch on the next run"
     elif isinstance(outcome, BaseException):
         message, text = _describe(outcome)
         spec.path.mkdir(parents=True, exist_ok=True)
         (spec.path / f"attempt_{attempt}.error").write_text(text)
         report.failed[spec.name] = message
         failed_now.append(spec)
-        log(f"  failed {spec.name}: {message}")
+        line = f"  failed {spec.name}: {message}"
     else:
         report.failed.pop(spec.name, None)
         report.completed.append(spec.name)
-        log(f"  done   {spec.name}: final eval reward {outcome['final_eval_reward']:.3f}")
+        line = f"  done   {spec.name}: final eval reward {outcome['final_eval_reward']:.3f}"
+    monitor.finished(spec, line)
+    view.event(line)
