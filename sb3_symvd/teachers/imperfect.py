@@ -8,12 +8,15 @@ Three mechanisms, applied in this order to each action of the base teacher:
    error on ``(dx, dy)`` — the case SymVD is designed for.
 
    * ``bias_mode="world"``: ``(dx, dy) += b``, a fixed world-frame drift. Rotating the scene does not rotate it,
-     so the teacher is not C4-equivariant.
+     so the teacher is not C4-equivariant, and none of the error survives the orbit average (its mean over the
+     four quarter turns is zero, :meth:`ImperfectTeacher.orbit_averaged_bias`): an equivariant student fitting
+     the teacher on all rotations of a scene learns the unbiased planner.
    * ``bias_mode="orientation"``: the error depends on where the scene makes the teacher go. With ``phi`` the
      direction of the base teacher's planar move, ``b`` is read in that move's frame (``b_x`` along the move,
      ``b_y`` to its left) and weighted by ``(1 + cos(phi - bias_direction)) / 2``: full error for moves towards
      ``bias_direction`` (radians from world +x), none for moves the opposite way. Rotated copies of a scene thus
-     get different errors.
+     get different errors, but half of the error is the same in every copy: its orbit average is ``b / 2`` read
+     in the move's frame, a constant veer that an equivariant student inherits with the naive loss.
 
 The result is clipped to the action box. Randomness is deterministic given ``seed``: episode ``k`` of sub-env ``i``
 draws from ``numpy.random.default_rng([seed, i, k])`` and every step draws the same numbers whatever the parameters,
@@ -30,7 +33,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 from tqdm.auto import tqdm
 
-from sb3_symvd.symmetry import ActionLayout, action_layout_of
+from sb3_symvd.symmetry import ActionLayout, SymmetryGroup, action_layout_of
 from sb3_symvd.teachers.base import PlannerTeacher, Teacher
 from sb3_symvd.teachers.evaluation import EvaluationResult, evaluate_teacher
 
@@ -109,6 +112,21 @@ class ImperfectTeacher(Teacher):
         cos, sin = np.cos(phi), np.sin(phi)
         along_left = np.stack([cos * bias[0] - sin * bias[1], sin * bias[0] + cos * bias[1]], axis=1)
         return weight[:, None] * along_left
+
+    def orbit_averaged_bias(self, planar: np.ndarray, group: SymmetryGroup | None = None) -> np.ndarray:
+        """``mean_g R_g^-1 bias(R_g a)`` for base planar moves ``planar`` ``(n, 2)``: the part of the error that is
+        equivariant, which is what remains of it in the orbit average of the teacher when its base is equivariant
+        (the planner), before clipping. Zero for ``"world"``; ``b / 2`` in the move's frame for ``"orientation"``.
+
+        :param group: the symmetry group (default ``C4``).
+        """
+        group = group or SymmetryGroup(4)
+        planar = np.asarray(planar, dtype=np.float64)
+        total = np.zeros_like(planar)
+        for g in group.elements:
+            matrix = group.planar_matrix(g)
+            total += self.planar_bias(planar @ matrix.T) @ np.linalg.inv(matrix).T
+        return total / group.order
 
     def act(self, env: VecEnv, observations: np.ndarray) -> np.ndarray:
         actions = np.asarray(self.base.act(env, observations), dtype=np.float64).copy()
