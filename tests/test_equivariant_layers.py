@@ -99,7 +99,7 @@ LAYERS = [
 
 @pytest.mark.parametrize("make", LAYERS, ids=lambda make: type(make()).__name__)
 def test_indexed_expansion_equals_the_reference_expansion_and_its_gradient(make):
-    """``expand`` (one ``take`` from an index built at construction) is bit-identical to ``_expand_from``."""
+    """``expand`` (one ``index_select`` from an index built at construction) is bit-identical to ``_expand_from``."""
     layer = make()
     params = layer._filter_params()
     fast, reference = layer.expand(), layer._expand_from(*params)
@@ -108,6 +108,27 @@ def test_indexed_expansion_equals_the_reference_expansion_and_its_gradient(make)
     grads = [th.autograd.grad((w * probe).sum(), params) for w in (fast, reference)]
     for a, b in zip(*grads):
         th.testing.assert_close(a, b, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+@pytest.mark.parametrize(
+    "make", [lambda: LiftingConv(8, 3, 3), lambda: GroupConv(2, 3, 3, stride=2)], ids=["lift", "group"]
+)
+def test_a_kernel_covering_the_input_runs_as_a_linear_map_equal_to_the_convolution(make, channels_last):
+    """The encoders' last layer (valid, 3x3 input -> 1x1) takes the ``F.linear`` path: same values and gradients."""
+    layer = make()
+    x = th.randn(5, 8, 3, 3)
+    if channels_last:
+        x = x.contiguous(memory_format=th.channels_last)
+    x.requires_grad_(True)
+    y = layer(x)
+    reference = th.nn.functional.conv2d(x, layer.expand(), layer.bias.repeat_interleave(4))
+    assert y.shape == reference.shape == (5, 12, 1, 1)
+    th.testing.assert_close(y, reference, rtol=0, atol=1e-5)
+    probe = th.randn_like(y)
+    grads = [th.autograd.grad((out * probe).sum(), [x, *layer.parameters()]) for out in (y, reference)]
+    for a, b in zip(*grads):
+        th.testing.assert_close(a, b, rtol=0, atol=1e-5)
 
 
 def test_a_gradient_forward_leaves_an_expansion_for_the_next_no_grad_forward():

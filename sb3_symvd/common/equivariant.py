@@ -15,9 +15,9 @@ group structure: a filter for element ``h`` is the identity's filter turned by `
 and flips, exact; bilinear resampling for C8's eighth turns), its input elements permuted like a regular field. The
 expansion is written once, readably (``_expand_from``), and run at construction on parameter *indices*: for a group
 that is exact on the pixel grid (C4, D4) what it returns is a fixed signed selection, so each forward builds the filter
-with one ``take`` (bit-identical values, one op instead of about ten, and a cheap backward). When it is not a selection
-(C8: bilinear filter rotation, ``cos 45`` in the standard representation; a probe at construction tells), each
-expansion runs ``_expand_from`` itself. Forwards that need no gradient
+with one ``index_select`` (bit-identical values, one op instead of about ten, and a cheap backward). When it is not a
+selection (C8: bilinear filter rotation, ``cos 45`` in the standard representation; a probe at construction tells),
+each expansion runs ``_expand_from`` itself. Forwards that need no gradient
 with respect to the filter (eval ``predict``, SAC's target and next-action passes, a frozen critic) reuse the last
 expansion while a snapshot of the parameter values matches it exactly, so an optimizer step, ``load_state_dict``, a
 polyak update through ``.data`` (which bypasses version counters) or ``.to(device)`` invalidates it.
@@ -86,7 +86,8 @@ class ExpandedFilter(nn.Module):
         flat = params[0].reshape(-1) if len(params) == 1 else th.cat([p.reshape(-1) for p in params])
         if self._signed:
             flat = th.cat([flat, -flat, flat.new_zeros(1)])
-        return flat.take(self._index)
+        # index_select: the values of take(index), ~3x faster forward and a cheaper backward (index_add_, not put_)
+        return flat.index_select(0, self._index.view(-1)).view(self._index.shape)
 
     def _snapshot_matches(self, params: list[nn.Parameter]) -> bool:
         return len(params) == len(self._snapshot) and all(
@@ -104,6 +105,14 @@ class ExpandedFilter(nn.Module):
         weight = self.expand()
         self._cache, self._snapshot = weight.detach(), [p.detach().clone() for p in params]
         return weight
+
+
+def _conv2d(x: th.Tensor, weight: th.Tensor, bias: th.Tensor, stride: int, padding: int) -> th.Tensor:
+    """``F.conv2d``; a valid convolution whose kernel covers the whole input (a ``1x1`` output, the encoders' last
+    layer) runs as one ``F.linear`` on the flattened input: the same sums, 3-4x faster forward and backward on CPU."""
+    if padding == 0 and x.shape[-2:] == weight.shape[-2:]:
+        return F.linear(x.flatten(1), weight.flatten(1), bias)[..., None, None]
+    return F.conv2d(x, weight, bias, stride=stride, padding=padding)
 
 
 def _init_uniform(weight: th.Tensor, fan_in: int) -> None:
@@ -143,7 +152,7 @@ class LiftingConv(ExpandedFilter):
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         bias = self.bias.repeat_interleave(self.group.order)
-        return F.conv2d(x, self.weight_full(), bias, stride=self.stride, padding=self.padding)
+        return _conv2d(x, self.weight_full(), bias, self.stride, self.padding)
 
     def extra_repr(self) -> str:
         shape = f"k={self.kernel_size}, s={self.stride}, p={self.padding}"
@@ -188,7 +197,7 @@ class GroupConv(ExpandedFilter):
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         bias = self.bias.repeat_interleave(self.group.order)
-        return F.conv2d(x, self.weight_full(), bias, stride=self.stride, padding=self.padding)
+        return _conv2d(x, self.weight_full(), bias, self.stride, self.padding)
 
     def extra_repr(self) -> str:
         shape = f"k={self.kernel_size}, s={self.stride}, p={self.padding}"
