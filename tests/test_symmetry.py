@@ -89,3 +89,58 @@ def test_bad_layout_is_rejected():
 def test_angles():
     assert C4.angle(GroupElement(1)) == pytest.approx(math.pi / 2)
     assert C4.order == 4 and SymmetryGroup(4, reflections=True).order == 8
+
+
+GROUPS = [SymmetryGroup(4), SymmetryGroup(4, reflections=True), SymmetryGroup(8), SymmetryGroup(8, reflections=True)]
+
+
+@pytest.mark.parametrize("group", GROUPS, ids=lambda g: g.name)
+def test_group_law_is_the_law_of_the_representations(group):
+    """``compose`` is the product that ``R_g``, ``L_g`` (exact groups) and the regular permutation represent."""
+    img, feats = th.randn(1, 6, 6), th.randn(2, 3 * group.order, 6, 6)
+    for a in group.elements:
+        assert group.compose(a, group.inverse(a)) == GroupElement(0, 0)
+        for b in group.elements:
+            ab = group.compose(a, b)
+            np.testing.assert_allclose(
+                group.action_matrix(ab), group.action_matrix(a) @ group.action_matrix(b), atol=1e-12
+            )
+            p_a, p_b, p_ab = (np.array(group.regular_permutation(g)) for g in (a, b, ab))
+            np.testing.assert_array_equal(p_b[p_a], p_ab)  # (a.(b.f))[h] = f[p_b[p_a[h]]]
+            if group.exact_on_grid:
+                assert th.equal(group.transform_image(group.transform_image(img, b), a), group.transform_image(img, ab))
+                twice = group.transform_regular(group.transform_regular(feats, b), a)
+                assert th.equal(twice, group.transform_regular(feats, ab))
+
+
+def test_reflection_conjugates_rotations_and_is_its_own_inverse():
+    d4 = SymmetryGroup(4, reflections=True)
+    flip, turn = GroupElement(0, 1), GroupElement(1)
+    assert d4.compose(d4.compose(flip, turn), flip) == d4.inverse(turn)  # F R F = R^-1
+    assert d4.inverse(GroupElement(3, 1)) == GroupElement(3, 1)
+    assert d4.pseudo_scalars == (4,) and C4.pseudo_scalars == ()
+    assert d4.exact_on_grid and not SymmetryGroup(8).exact_on_grid
+    assert [d4.sign(g) for g in d4.elements] == [1.0] * 4 + [-1.0] * 4
+
+
+def test_regular_permutation_of_c4_shifts_the_rotation_index():
+    assert C4.regular_permutation(GroupElement(1)) == [3, 0, 1, 2]  # out[r] = in[r - 1]
+
+
+def test_transform_regular_flips_maps_and_permutes_d4_fields():
+    d4 = SymmetryGroup(4, reflections=True)
+    feats = th.randn(1, 8, 5, 5)
+    out = d4.transform_regular(feats, GroupElement(0, 1)).reshape(1, 1, 8, 5, 5)
+    # F^-1 (r, s) = (-r, 1 - s): element (r, 0) of the output is element (-r, 1) of the input, flipped
+    for r in range(4):
+        np.testing.assert_array_equal(out[0, 0, r], th.flip(feats[0, 4 + (-r % 4)], dims=(-1,)))
+
+
+def test_group_names():
+    assert SymmetryGroup.from_name("D4").order == 8 and SymmetryGroup.from_name("C8").n_rotations == 8
+    assert SymmetryGroup.from_name("C4", ActionLayout(names=("u", "v"), planar=(0, 1), yaw=None)).layout.dim == 2
+    for bad in ("c4", "D0", "SO2", 4):
+        with pytest.raises(ValueError, match="'C<k>' or 'D<k>'"):
+            SymmetryGroup.from_name(bad)
+    with pytest.raises(ValueError, match="not an element of C4"):
+        C4.index(GroupElement(0, 1))
