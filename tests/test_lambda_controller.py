@@ -11,7 +11,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from toy_env import BiasedTeacher, ToyReachGraspEnv
 
 from sb3_symvd import SymVDSAC
-from sb3_symvd.symvd_sac.lambda_controller import STATE_VERSION, PDLambdaController
+from sb3_symvd.symvd_sac.lambda_controller import DEFAULT_LAMBDA_WINDOW, STATE_VERSION, PDLambdaController
 from sb3_symvd.zoo.sampler import PDSearchSpace
 
 TEACHER = 0.6
@@ -58,7 +58,9 @@ def test_defaults_moderate_drop_raises_lambda():
 
 
 def test_exact_sequence_with_clipping_and_previous_average():
-    ctrl = PDLambdaController(lambda_init=0.5, lambda_max=2.0, kp=0.1, kd=0.2, target_reward=1.0, ema_factor=0.5)
+    ctrl = PDLambdaController(
+        lambda_init=0.5, lambda_max=2.0, kp=0.1, kd=0.2, target_reward=1.0, ema_factor=0.5, kd_deadband=0.0
+    )
     # reward -> expected (lambda, R_avg after), by hand: delta = 2 * (0.1 (1 - R_avg_prev) + 0.2 max(0, R_avg_prev - r))
     script = [
         (0.2, 0.66, 0.2),  # first measurement: R_avg_prev = 0.2 (itself), D = 0
@@ -74,6 +76,45 @@ def test_exact_sequence_with_clipping_and_previous_average():
         assert ctrl.update(reward) == pytest.approx(lam, abs=1e-12)
         assert ctrl.reward_avg == pytest.approx(avg, abs=1e-12)
     assert ctrl.n_updates == len(script)
+
+
+def test_exact_dead_band_of_the_d_term():
+    ctrl = PDLambdaController(lambda_init=0.5, kp=0.1, kd=1.0, target_reward=1.0, ema_factor=0.5, kd_deadband=1.0)
+    # reward -> (lambda, R_avg, var after); D = max(0, R_avg_prev - r - sqrt(var_prev)), var += 0.5 (drop^2 - var)
+    script = [
+        (1.0, 0.5, 1.0, 0.0),  # first measurement: no drop
+        (0.6, 0.9, 0.8, 0.08),  # var_prev = 0: the whole drop 0.4 counts
+        (0.6, 0.92, 0.7, 0.06),  # drop 0.2 inside the band sqrt(0.08) = 0.283: P alone, 0.1 * 0.2
+        (0.0, 1.0, 0.35, 0.275),  # 0.03 + (0.7 - sqrt(0.06)) = 0.485 -> clipped at lambda_max
+    ]
+    for reward, lam, avg, var in script:
+        assert ctrl.update(reward) == pytest.approx(lam, abs=1e-12)
+        assert (ctrl.reward_avg, ctrl.reward_var) == pytest.approx((avg, var), abs=1e-12)
+
+
+def _bernoulli_student(success: float, settings: dict, n_runs: int = 200, n_windows: int = 40) -> np.ndarray:
+    """Final lambda of ``n_runs`` students whose episodes succeed (return 1) with probability ``success``, measured
+    in windows of DEFAULT_LAMBDA_WINDOW episodes, as LambdaCallback feeds the controller."""
+    rng = np.random.default_rng(0)
+    finals = []
+    for _ in range(n_runs):
+        ctrl = PDLambdaController(target_reward=TARGET, **settings)
+        episodes = rng.random((n_windows, DEFAULT_LAMBDA_WINDOW)) < success
+        finals.append(_run(ctrl, list(episodes.mean(axis=1)))[-1])
+    return np.array(finals)
+
+
+def test_defaults_noisy_student_well_above_target_keeps_lambda_low():
+    """A student at 90 % success (target 0.63) measured in 3-episode windows: lambda ends below 0.5 in most runs,
+    although a quarter of its windows hold a failure. (Not at every corner of the search space: where K_D / K_P is
+    40, the tail of the window noise beyond the band still wins.)"""
+    assert np.median(_bernoulli_student(0.9, {})) < 0.5
+
+
+def test_without_the_dead_band_window_noise_keeps_lambda_up():
+    """Why the dead band: with the paper's D term the same student's failed windows lift lambda more than P lowers
+    it, and lambda ends above 0.5 in most runs."""
+    assert np.median(_bernoulli_student(0.9, {"kd_deadband": 0.0})) > 0.5
 
 
 def test_sign_readings():
@@ -99,8 +140,19 @@ def test_state_dict_roundtrip_pickle_and_bad_input():
         PDLambdaController(lambda_init=2.0, lambda_max=1.0)
     with pytest.raises(ValueError, match="kd must be >= 0"):
         PDLambdaController(kd=-1.0)
+    with pytest.raises(ValueError, match="kd_deadband must be >= 0"):
+        PDLambdaController(kd_deadband=-1.0)
     with pytest.raises(ValueError, match=r"lacks \['n_updates'\]"):
         clone.load_state_dict({k: v for k, v in ctrl.state_dict().items() if k != "n_updates"})
+
+
+def test_version_2_state_continues_without_dead_band():
+    old = PDLambdaController(target_reward=1.0, kd_deadband=0.0)
+    old.update(0.3)
+    state = {k: v for k, v in old.state_dict().items() if k not in ("kd_deadband", "reward_var")} | {"version": 2}
+    loaded = PDLambdaController()
+    loaded.load_state_dict(state)
+    assert loaded.kd_deadband == 0.0 and loaded.update(0.0) == old.update(0.0)
 
 
 def test_old_per_step_state_fails_clearly():

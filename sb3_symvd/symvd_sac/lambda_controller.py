@@ -2,12 +2,24 @@
 
 PD controller (paper, eq. ``adaptive``), once per reward *measurement* ``R_current``::
 
-    delta   = lambda_max * ( K_P * (R_target - R_avg) + K_D * max(0, R_avg - R_current) )
+    drop    = R_avg - R_current
+    delta   = lambda_max * ( K_P * (R_target - R_avg) + K_D * max(0, drop - deadband * sigma) )
     lambda <- clip(lambda + delta, 0, lambda_max)
     R_avg  <- (1 - ema_factor) * R_avg + ema_factor * R_current
+    var    <- (1 - ema_factor) * var + ema_factor * drop**2,   sigma = sqrt(var)
 
 ``R_avg`` is the EMA of the *previous* measurements (the update runs before the EMA is refreshed, as in the
 reference, adaptive_bc of Zhao et al. 2022); the first measurement initialises it, so its D term is 0.
+
+Dead band of the D term (not in the paper, whose D term is ``K_D * max(0, R_avg - R_current)``; ``kd_deadband=0``
+restores it exactly). The measurements are noisy means of a few episodes: for binary returns and a window of 3, a
+student succeeding in 90 % of its episodes far above the target still has a failure in 27 % of its windows, a drop of
+0.23 below its average. With the paper's D term each of them lifts lambda by ``K_D * 0.23``, more on average than the
+P term lowers it, so lambda never stays down (simulated in ``tests/test_lambda_controller.py``; the README's demo
+ended at 0.64 that way). A drop therefore counts only beyond ``kd_deadband`` running standard deviations ``sigma``
+of the measurements around ``R_avg`` (an EMA variance with the same factor): the window noise of a steady student
+mostly stays inside the band (one failure in 3 at 90 %: 0.23 against ``2 sigma`` = 0.35), a real drop (that student
+falling to 0: 0.9) goes far beyond it.
 
 Time scale. ``K_P`` and ``K_D`` are fractions of ``lambda_max`` per measurement per unit of reward: with
 ``K_P = 0.2`` a student steadily 0.3 above the target lowers lambda by 6 % of its range per measurement. A
@@ -24,7 +36,8 @@ Two readings of the sign of K_P (``kp`` is signed):
 
 Saved models: the controller pickles as its :meth:`PDLambdaController.state_dict` (with ``version``). Controllers
 saved before version 2 used gains per env step (e.g. ``kp=3e-5``), which have no per-measurement equivalent, so
-loading them raises a ``ValueError`` that says how to pass a new controller with ``custom_objects``.
+loading them raises a ``ValueError`` that says how to pass a new controller with ``custom_objects``. Version-2
+controllers (before the dead band) load with ``kd_deadband=0`` and continue exactly as they would have.
 """
 
 from __future__ import annotations
@@ -40,14 +53,17 @@ from stable_baselines3.common.vec_env import VecEnv
 
 LAMBDA_SCHEDULES = ("pd", "constant")
 LAMBDA_UPDATES = ("episode", "eval")
-#: Version of :meth:`PDLambdaController.state_dict` (2: gains per measurement, relative to lambda_max).
-STATE_VERSION = 2
+#: Version of :meth:`PDLambdaController.state_dict` (2: gains per measurement, relative to lambda_max; 3: the D term's
+#: dead band, ``kd_deadband`` and ``reward_var``).
+STATE_VERSION = 3
 #: Default controller settings (SymVDSAC, the zoo and the presets read them from here): the best paired trial of the
 #: Optuna study in results/optuna/ (summary.md, trial 3: kp 0.392, kd 3.15, lambda_max 1.0002, ema 0.172), rounded.
 DEFAULT_KP = 0.39
 DEFAULT_KD = 3.2
 DEFAULT_LAMBDA_MAX = 1.0
 DEFAULT_EMA_FACTOR = 0.17
+#: Dead band of the D term, in running standard deviations of the measurements (module docstring).
+DEFAULT_KD_DEADBAND = 2.0
 #: Finished training episodes per measurement of ``update="episode"``.
 DEFAULT_LAMBDA_WINDOW = 3
 #: User attributes that :class:`LambdaCallback` writes on an Optuna trial: lambda at the end of training (as a
@@ -65,7 +81,9 @@ class PDLambdaController:
         sign, < 0 the adaptive_bc reference's.
     :param kd: derivative gain per measurement (fraction of ``lambda_max`` per unit of reward drop), >= 0.
     :param target_reward: ``R_target``; ``None`` until set (``update`` refuses to run without it).
-    :param ema_factor: weight of the newest measurement in ``R_avg``.
+    :param ema_factor: weight of the newest measurement in ``R_avg`` (and in the running variance ``reward_var``).
+    :param kd_deadband: drops of at most this many running standard deviations do not move the D term (0: the
+        paper's D term).
     """
 
     lambda_init: float = 1.0
@@ -74,8 +92,10 @@ class PDLambdaController:
     kd: float = DEFAULT_KD
     target_reward: float | None = None
     ema_factor: float = DEFAULT_EMA_FACTOR
+    kd_deadband: float = DEFAULT_KD_DEADBAND
     lam: float | None = None
     reward_avg: float | None = None
+    reward_var: float = 0.0
     n_updates: int = 0
 
     def __post_init__(self) -> None:
@@ -85,6 +105,8 @@ class PDLambdaController:
             raise ValueError(f"ema_factor must be in (0, 1], got {self.ema_factor}")
         if self.kd < 0:
             raise ValueError(f"kd must be >= 0 (the D term only ever raises lambda on a drop), got {self.kd}")
+        if self.kd_deadband < 0:
+            raise ValueError(f"kd_deadband must be >= 0 (running standard deviations), got {self.kd_deadband}")
         if self.lam is None:
             self.lam = float(self.lambda_init)
 
@@ -97,10 +119,12 @@ class PDLambdaController:
         reward_current = float(reward_current)
         if self.reward_avg is None:
             self.reward_avg = reward_current
+        drop = self.reward_avg - reward_current
         proportional = self.kp * (self.target_reward - self.reward_avg)
-        derivative = self.kd * max(0.0, self.reward_avg - reward_current)
+        derivative = self.kd * max(0.0, drop - self.kd_deadband * float(np.sqrt(self.reward_var)))
         self.lam = float(np.clip(self.lam + self.lambda_max * (proportional + derivative), 0.0, self.lambda_max))
         self.reward_avg = (1.0 - self.ema_factor) * self.reward_avg + self.ema_factor * reward_current
+        self.reward_var = (1.0 - self.ema_factor) * self.reward_var + self.ema_factor * drop**2
         self.n_updates += 1
         return self.lam
 
@@ -108,7 +132,10 @@ class PDLambdaController:
         return {**asdict(self), "version": STATE_VERSION}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state_dict`; a state of another version or with other keys is a ``ValueError``."""
+        """Restore :meth:`state_dict`; a state of another version or with other keys is a ``ValueError``. A version-2
+        state (no dead band) continues exactly as saved: ``kd_deadband=0``, the paper's D term."""
+        if state.get("version") == 2:
+            state = {**state, "version": STATE_VERSION, "kd_deadband": 0.0, "reward_var": 0.0}
         if state.get("version") != STATE_VERSION:
             raise ValueError(
                 f"lambda controller state of version {state.get('version', 1)} (gains per env step: "

@@ -21,6 +21,7 @@ from sb3_symvd.symmetry import SymmetryGroup, action_layout_of
 from sb3_symvd.symvd_sac.lambda_controller import (
     DEFAULT_EMA_FACTOR,
     DEFAULT_KD,
+    DEFAULT_KD_DEADBAND,
     DEFAULT_KP,
     DEFAULT_LAMBDA_MAX,
     DEFAULT_LAMBDA_WINDOW,
@@ -76,6 +77,8 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     :param target_reward: ``R_target``; by default ``target_alpha * teacher_reward``.
     :param target_alpha: ``alpha`` of ``R_target = alpha * R_teacher`` (paper: 1.05).
     :param ema_factor: EMA weight of the newest measurement in ``R_avg``.
+    :param kd_deadband: drops within this many running standard deviations of the measurements leave the D term at 0
+        (window noise); 0 is the paper's D term.
     :param lambda_update: ``"episode"`` (one measurement per ``lambda_window`` finished training episodes, their mean
         return) or ``"eval"`` (one per evaluation, its mean). :param lambda_window: episodes per measurement.
     :param lambda_eval_env: env evaluated every ``eval_freq`` steps for ``lambda_update="eval"``; without it the
@@ -105,6 +108,7 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         target_reward: float | None = None,
         target_alpha: float = 1.05,
         ema_factor: float = DEFAULT_EMA_FACTOR,
+        kd_deadband: float = DEFAULT_KD_DEADBAND,
         lambda_update: str = "episode",
         lambda_window: int = DEFAULT_LAMBDA_WINDOW,
         lambda_eval_env: GymEnv | None = None,
@@ -195,6 +199,7 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
             kd=kd,
             target_reward=target_reward,
             ema_factor=ema_factor,
+            kd_deadband=kd_deadband,
         )
         self._mask: th.Tensor | None = None
         if _init_setup_model:
