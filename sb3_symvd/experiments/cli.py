@@ -6,6 +6,9 @@ Examples (one command per figure)::
     python -m sb3_symvd.experiments run --experiment adaptive --tasks block_reaching block_pulling --seeds 3
     python -m sb3_symvd.experiments generalisation --tasks block_reaching --seeds 3
     python -m sb3_symvd.experiments plot --results results/cpu/distillation.csv
+    # the seven tasks with the learned lightweight teachers (results/teachers), per-task budgets
+    python -m sb3_symvd.experiments run --experiment distillation --preset cpu_lightweight --tasks all \
+        --seeds 3 --workers 1 --out results/seven_task
 
 A sweep prints its estimated CPU time first, then shows runs done / running / failed, the latest evaluation of each
 running run and the ETA: a live table in a terminal, log lines (a status block every --heartbeat seconds) otherwise.
@@ -27,7 +30,7 @@ from typing import Any
 
 from sb3_symvd.common.cli import HelpFormatter, plain
 from sb3_symvd.common.hyperparams import check_hyperparams
-from sb3_symvd.experiments.configs import EXPERIMENTS, PRESETS, Preset, get_preset
+from sb3_symvd.experiments.configs import EXPERIMENTS, PRESETS, TASKS, Preset, get_preset
 from sb3_symvd.experiments.monitor import DISPLAYS
 from sb3_symvd.experiments.plan import collect, collect_final_evals, plan_runs
 from sb3_symvd.experiments.plotting import (
@@ -79,7 +82,9 @@ def _json_dict(text: str) -> dict[str, Any]:
 
 
 def _add_sweep_arguments(parser: argparse.ArgumentParser, default_tasks: list[str]) -> None:
-    parser.add_argument("--tasks", nargs="+", default=default_tasks, help="task names (see configs.TASKS)")
+    parser.add_argument(
+        "--tasks", nargs="+", default=default_tasks, help="task names (see configs.TASKS), or 'all' for the seven"
+    )
     parser.add_argument("--configs", nargs="+", default=None, help="configurations (default: the experiment's)")
     parser.add_argument("--seeds", type=int, default=3, help="number of seeds")
     parser.add_argument("--first-seed", type=int, default=0, help="seed of the first run")
@@ -163,7 +168,8 @@ def _sweep_and_collect(args, experiment: str, **plan_kwargs):
     preset = checked_preset(get_preset(args.preset).with_overrides(parse_overrides(args.overrides)))
     out = Path(args.out or f"results/{args.preset}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    specs = plan_runs(experiment, args.tasks, seeds, preset, out, configs=args.configs, **plan_kwargs)
+    tasks = list(TASKS) if args.tasks == ["all"] else args.tasks
+    specs = plan_runs(experiment, tasks, seeds, preset, out, configs=args.configs, **plan_kwargs)
     report = sweep(
         specs,
         backend=args.backend,

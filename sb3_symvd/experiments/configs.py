@@ -51,6 +51,10 @@ CONFIGURATIONS: dict[str, Configuration] = {
 EXPERIMENTS: dict[str, tuple[str, ...]] = {
     "distillation": ("sac", "naive", "symvd", "naive_equi"),  # Fig. "results": lightweight teachers, 4 configs
     "adaptive": ("naive", "naive_constant"),  # Fig. "adaptive_results": adaptive vs constant lambda on plain SAC
+    # the controlled teacher-bias comparison (not in the paper): the same students distil a world-frame-biased and
+    # an orientation-biased planner (presets cpu_world_bias and cpu), to see when the mask matters and when the
+    # architecture does
+    "teacher_bias": ("naive", "naive_equi", "symvd"),
 }
 
 #: Task name -> Gymnasium id, paper teacher reward (Appendix table): views of ``sb3_symvd.envs.TASK_TABLE``.
@@ -64,7 +68,9 @@ class Preset:
 
     ``algo_kwargs`` go to ``SymVDSAC`` unchanged (SB3 names); ``cnn_policy_kwargs`` / ``equi_policy_kwargs`` are the
     ``policy_kwargs`` of the non-equivariant and the equivariant student; ``teacher`` is the default
-    ``sb3_symvd.teachers.make_teacher`` spec and ``teachers`` maps task names to their own (calibrated) specs.
+    ``sb3_symvd.teachers.make_teacher`` spec (``None``: every task needs its own) and ``teachers`` maps task names
+    to their own (calibrated or learned) specs. ``task_timesteps`` maps task names to their own budget
+    (``total_timesteps`` for the others; :meth:`for_task`).
     """
 
     total_timesteps: int
@@ -75,13 +81,29 @@ class Preset:
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
     cnn_policy_kwargs: dict[str, Any] = field(default_factory=dict)
     equi_policy_kwargs: dict[str, Any] = field(default_factory=dict)
-    teacher: dict[str, Any] = field(default_factory=lambda: {"kind": "planner"})
+    teacher: dict[str, Any] | None = field(default_factory=lambda: {"kind": "planner"})
     teachers: dict[str, dict[str, Any]] = field(default_factory=dict)
     n_final_eval_episodes: int = 20  # episodes per split for the generalisation test
+    task_timesteps: dict[str, int] = field(default_factory=dict)
 
     def teacher_for(self, task: str) -> dict[str, Any]:
-        """The teacher spec of ``task``."""
-        return dict(self.teachers.get(task, self.teacher))
+        """The teacher spec of ``task``; ``ValueError`` when the preset has none for it."""
+        if task in self.teachers:
+            return dict(self.teachers[task])
+        if self.teacher is None:
+            raise ValueError(
+                f"this preset has no teacher for task {task!r} (it has teachers for {sorted(self.teachers)}); "
+                f"pass one with --set teachers.{task}='{{...}}'"
+            )
+        return dict(self.teacher)
+
+    def for_task(self, task: str) -> Preset:
+        """The settings of one run on ``task``: its own budget from ``task_timesteps`` as ``total_timesteps``
+        (the table itself is dropped from the copy: a run has one budget)."""
+        if not self.task_timesteps:
+            return self
+        total = self.task_timesteps.get(task, self.total_timesteps)
+        return dataclasses.replace(self, total_timesteps=total, task_timesteps={})
 
     def with_overrides(self, overrides: dict[str, Any]) -> Preset:
         """A copy with ``overrides`` applied; dotted keys reach into dict fields (``algo_kwargs.batch_size``)."""
@@ -167,7 +189,52 @@ def _cpu_preset() -> Preset:
     )
 
 
-PRESETS = {"paper": _paper_preset, "cpu": _cpu_preset}
+#: Where the learned lightweight teachers are committed (``results/teachers/README.md``), relative to the repository
+#: root (run sweeps from there), and the command that trains a missing one.
+LEARNED_TEACHERS_DIR = "results/teachers"
+LEARNED_TEACHER_COMMAND = (
+    "OMP_NUM_THREADS=1 python -m sb3_symvd.teachers train-all --out results/teachers --tasks {task}"
+)
+
+
+def learned_teacher(task: str, method: str = "td3bc", root: str = LEARNED_TEACHERS_DIR) -> dict[str, Any]:
+    """The ``make_teacher`` spec of ``task``'s learned teacher, ``<root>/<task>/<method>.zip`` (not checked here:
+    ``plan.check_teachers`` does, before any run)."""
+    return {"kind": "policy", "path": f"{root}/{task}/{method}.zip", "algo": method}
+
+
+#: Env steps per run of the seven-task experiment (preset ``cpu_lightweight``), per task: what the shared 2-core CPU
+#: affords, longer for the tasks with more stages (expert steps in DESIGN.md section 6: reaching 3, picking 6,
+#: pulling 7, pushing 7.75, drawer 9, in-bowl 11.25, stacking 12.25). Block reaching separated by 1,500 steps
+#: in the committed run (``results/cpu_reaching_1500``).
+SEVEN_TASK_TIMESTEPS: dict[str, int] = {
+    "block_pulling": 3000,
+    "drawer_opening": 3000,
+    "block_stacking": 4000,
+    "block_reaching": 1500,
+    "block_pushing": 3000,
+    "block_in_bowl": 4000,
+    "object_picking": 3000,
+}
+
+
+def _cpu_lightweight_preset() -> Preset:
+    """The seven-task experiment with the paper's lightweight teachers: the CPU preset with each task's learned
+    teacher (``results/teachers``; no fallback teacher), the paper's 100 demonstration episodes, the per-task
+    budgets of :data:`SEVEN_TASK_TIMESTEPS` and an evaluation every 250 env steps over 10 episodes."""
+    cpu = _cpu_preset()
+    return dataclasses.replace(
+        cpu,
+        total_timesteps=3000,
+        eval_freq=250,
+        algo_kwargs={**cpu.algo_kwargs, "n_demo_episodes": 100},
+        teacher=None,
+        teachers={task: learned_teacher(task) for task in TASKS},
+        task_timesteps=dict(SEVEN_TASK_TIMESTEPS),
+    )
+
+
+PRESETS = {"paper": _paper_preset, "cpu": _cpu_preset, "cpu_lightweight": _cpu_lightweight_preset}
 
 
 def get_preset(name: str) -> Preset:

@@ -9,11 +9,32 @@ from typing import Any
 
 import pandas as pd
 
-from sb3_symvd.experiments.configs import Preset, get_configuration, get_experiment
+from sb3_symvd.experiments.configs import (
+    LEARNED_TEACHER_COMMAND,
+    LEARNED_TEACHERS_DIR,
+    Preset,
+    get_configuration,
+    get_experiment,
+)
 from sb3_symvd.experiments.runs import PROGRESS_COLUMNS, RunSpec
 
 #: Columns of the tidy CSV of a sweep: the progress columns plus the experiment and the run's teacher reward.
 RESULT_COLUMNS = ("experiment", *PROGRESS_COLUMNS, "teacher_reward")
+
+
+def check_teachers(preset: Preset, tasks: list[str]) -> None:
+    """Fail before any run when a task has no teacher, or its checkpoint file is missing (naming the command that
+    trains a missing learned teacher)."""
+    for task in tasks:
+        spec = preset.teacher_for(task)
+        path = spec.get("path") if spec.get("kind") == "policy" else None
+        if path is not None and not Path(path).is_file():
+            hint = (
+                f"train it with `{LEARNED_TEACHER_COMMAND.format(task=task)}` (results/teachers/README.md)"
+                if Path(path).parts[:2] == Path(LEARNED_TEACHERS_DIR).parts
+                else "check the teacher spec's path"
+            )
+            raise ValueError(f"no teacher checkpoint for {task} at {path} (from {Path.cwd()}): {hint}")
 
 
 def plan_runs(
@@ -32,13 +53,15 @@ def plan_runs(
     Run folders: ``<out_dir>/runs/<run_group>/<config>/<task>/seed_<k>``. Experiments that share a configuration
     (``naive`` is in ``distillation`` and ``adaptive``) share its runs; a different training setup (the restricted
     initial configurations of the generalisation test) needs its own ``run_group``. ``configs`` defaults to the
-    experiment's configurations (:data:`EXPERIMENTS`).
+    experiment's configurations (:data:`EXPERIMENTS`). Each run gets the preset's settings for its task
+    (:meth:`Preset.for_task`: its own budget); every task's teacher is checked first (:func:`check_teachers`).
     """
     names = list(configs) if configs else list(get_experiment(experiment))
     for name in names:
         get_configuration(name)  # fail early on a typo
     if not tasks or not seeds:
         raise ValueError(f"need at least one task and one seed, got tasks={tasks} seeds={seeds}")
+    check_teachers(preset, tasks)
     root = Path(out_dir) / "runs" / run_group
     return [
         RunSpec(
@@ -47,7 +70,7 @@ def plan_runs(
             task=task,
             seed=seed,
             run_dir=str(root / config / task.replace("/", "_").replace(":", "_") / f"seed_{seed}"),
-            preset=preset,
+            preset=preset.for_task(task),
             train_env_kwargs=dict(train_env_kwargs or {}),
             final_eval_env_kwargs=dict(final_eval_env_kwargs or {}),
         )

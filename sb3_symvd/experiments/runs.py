@@ -89,9 +89,28 @@ class RunSpec:
         return dataclasses.asdict(self)
 
 
+def _preset_defaults() -> dict[str, Any]:
+    """The JSON form of each :class:`Preset` field's default."""
+    defaults = {}
+    for f in dataclasses.fields(Preset):
+        if f.default is not dataclasses.MISSING:
+            defaults[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            defaults[f.name] = f.default_factory()
+    return json.loads(json.dumps(defaults, default=str))
+
+
+_NO_DEFAULT = object()
+
+
 def _identity(spec_json: dict[str, Any]) -> dict[str, Any]:
-    """What makes two runs the same run: everything but the experiment that asked for it and where it lives."""
-    return {k: v for k, v in spec_json.items() if k not in ("experiment", "run_dir")}
+    """What makes two runs the same run: everything but the experiment that asked for it and where it lives. Preset
+    settings at their default are left out, so a run finished before a new preset field existed still matches."""
+    identity = {k: v for k, v in spec_json.items() if k not in ("experiment", "run_dir")}
+    defaults = _preset_defaults()
+    preset = identity.get("preset", {})
+    identity["preset"] = {k: v for k, v in preset.items() if v != defaults.get(k, _NO_DEFAULT)}
+    return identity
 
 
 def env_id_for(task: str) -> str:
