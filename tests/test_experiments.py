@@ -279,3 +279,45 @@ def test_ray_backend_runs_and_reports_failures(tmp_path):
     assert report.completed == [good[0].name] and list(report.failed) == [broken[0].name]
     assert "simulated simulator failure" in (broken[0].path / "attempt_1.error").read_text()
     assert len(collect(good)) == 3
+
+
+def test_lightweight_preset_gives_each_task_its_teacher_and_budget(tmp_path, monkeypatch):
+    preset = get_preset("cpu_lightweight")
+    assert preset.algo_kwargs["n_demo_episodes"] == 100 and preset.teacher is None
+    assert set(preset.teachers) == set(TASKS) and set(preset.task_timesteps) == set(TASKS)
+    assert preset.teacher_for("block_pushing") == {
+        "kind": "policy",
+        "path": "results/teachers/block_pushing/td3bc.zip",
+        "algo": "td3bc",
+    }
+    with pytest.raises(ValueError, match="no teacher for task 'toy'"):
+        preset.teacher_for("toy")
+    reaching = preset.for_task("block_reaching")
+    assert reaching.total_timesteps == 1500 and reaching.task_timesteps == {}
+    assert get_preset("cpu").for_task("block_reaching") == get_preset("cpu")  # no table: unchanged
+
+    monkeypatch.chdir(tmp_path)  # no results/teachers here: the plan fails before any run, naming the command
+    with pytest.raises(ValueError, match=r"no teacher checkpoint for block_pushing.*train-all .*--tasks block_pushing"):
+        plan_runs("distillation", ["block_pushing"], [0], preset, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    checkpoint = tmp_path / "results/teachers/block_pushing/td3bc.zip"
+    checkpoint.parent.mkdir(parents=True)
+    checkpoint.touch()
+    (spec, *_) = plan_runs("distillation", ["block_pushing"], [0], preset, tmp_path / "out")
+    assert spec.preset.total_timesteps == 3000 and spec.preset.teacher_for("block_pushing")["path"].endswith(
+        "td3bc.zip"
+    )
+
+
+def test_a_run_finished_before_a_new_preset_field_still_counts_as_done(tmp_path):
+    (spec,) = plan_runs("distillation", [TOY], [0], tiny_preset(), tmp_path, configs=["sac"])
+    spec.path.mkdir(parents=True)
+    stored = json.loads(json.dumps(spec.to_json(), default=str))
+    del stored["preset"]["task_timesteps"]  # as written before the field existed
+    (spec.path / "spec.json").write_text(json.dumps(stored))
+    (spec.path / "done.json").write_text("{}")
+    assert spec.is_done()
+    stored["preset"]["eval_freq"] = 999  # a setting that does differ is still caught
+    (spec.path / "spec.json").write_text(json.dumps(stored))
+    with pytest.raises(ValueError, match="finished run with other settings"):
+        spec.is_done()
