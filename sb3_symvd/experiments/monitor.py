@@ -173,13 +173,9 @@ class RichDisplay:
         from rich.text import Text
 
         table = Table(title=self.monitor.status_line(), title_justify="left", expand=False)
-        for column, justify in (
-            ("running run", "left"),
-            ("steps", "right"),
-            ("latest eval", "right"),
-            ("time", "right"),
-        ):
-            table.add_column(column, justify=justify)
+        table.add_column("running run", overflow="fold")  # long names wrap rather than lose the seed
+        for column in ("steps", "latest eval", "time"):
+            table.add_column(column, justify="right")
         for row in self.monitor.running_rows():
             table.add_row(*row)
         recent = [Text(line, style="dim") for line in self.monitor.recent]
