@@ -155,6 +155,23 @@ def test_random_weights_are_equivariant(policy_kwargs, side):
     assert_equivariant(policy, random_obs(side=side))
 
 
+@pytest.mark.parametrize("batch", [1, 4], ids=["one-obs-contiguous", "batch-channels-last"])
+def test_both_memory_formats_are_equivariant_and_agree(batch):
+    """One 64x64 observation runs contiguous, 4 run channels-last (``CHANNELS_LAST_MIN_PIXELS``): both exact."""
+    space, action_space = DotImageEnv(64).observation_space, DotImageEnv(64).action_space
+    policy = EquiCnnPolicy(space, action_space, lambda _: 1e-3, **CPU_PRESET_POLICY_KWARGS["fast"])
+    policy.set_training_mode(False)
+    obs = random_obs(batch, side=64)
+    assert_equivariant(policy, obs)
+    contiguous = EquiCnnPolicy(
+        space, action_space, lambda _: 1e-3, **CPU_PRESET_POLICY_KWARGS["fast"], channels_last=False
+    )
+    contiguous.load_state_dict(policy.state_dict())
+    contiguous.set_training_mode(False)
+    with th.no_grad():
+        assert th.allclose(policy.actor(obs, deterministic=True), contiguous.actor(obs, deterministic=True), **TOL)
+
+
 def test_paper_size_encoder_shape():
     """The reference stack at 128x128 and n=64: n/8, n/4, n/2, n, 2n, n, n regular fields, ending at 1x1."""
     space = spaces.Box(0, 1, (2, 128, 128), np.float32)

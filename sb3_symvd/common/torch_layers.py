@@ -47,6 +47,11 @@ def network_group(group: str | SymmetryGroup, layout: ActionLayout = BULLETARM_L
     return SymmetryGroup.from_name(name, layout)
 
 
+#: Batch pixels (``B * H * W``) from which :class:`EquiCnnExtractor` runs channels-last: below, oneDNN's contiguous
+#: kernels are faster on CPU (one 64x64 observation through the CPU preset: ~0.65 vs ~0.8 ms); one 128x128
+#: observation through the reference encoder (n = 64) and every training batch are faster channels-last.
+CHANNELS_LAST_MIN_PIXELS = 128 * 128
+
 # One encoder layer: (out_fields, kernel, stride, padding, max_pool_after)
 LayerSpec = tuple[int, int, int, int, bool]
 
@@ -163,7 +168,9 @@ class EquiCnnExtractor(BaseFeaturesExtractor):
     :param n_hidden: ``n``, regular fields of the last layer (default 64).
     :param encoder: ``"reference"`` (stride 1 + max-pool) or ``"strided"`` (NatureCNN budget).
     :param channels_last: run the convolutions in channels-last memory format (1.6-1.7x faster SAC updates on a
-        2-core CPU, see ``benchmarks/bench_sac_update.py``).
+        2-core CPU, see ``benchmarks/bench_sac_update.py``) for batches of at least
+        :data:`CHANNELS_LAST_MIN_PIXELS` input pixels; smaller ones (one 64x64 observation in ``predict``) run
+        contiguous, which is faster there.
     :param features_dim: SB3's name for the output size; sets ``n_hidden = features_dim / |G|``.
     :param group: the symmetry group, one of :data:`SUPPORTED_GROUPS` (default ``"C4"``) or its ``SymmetryGroup``.
     """
@@ -187,7 +194,8 @@ class EquiCnnExtractor(BaseFeaturesExtractor):
         self.cnn = nn.Sequential(*_conv_stack(convs, spec))
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        if self.channels_last:
+        pixels = observations.shape[0] * observations.shape[-2] * observations.shape[-1]
+        if self.channels_last and pixels >= CHANNELS_LAST_MIN_PIXELS:
             observations = observations.contiguous(memory_format=th.channels_last)
         return self.cnn(observations).flatten(1)
 
