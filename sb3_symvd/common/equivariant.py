@@ -325,11 +325,11 @@ class StandardTrivialToRegular(ExpandedFilter):
 
     def _expand_from(self, weight_standard: th.Tensor, weight_trivial: th.Tensor) -> th.Tensor:
         elements = self.group.elements
-        planar = th.as_tensor(np.stack([self.group.planar_matrix(h) for h in elements]), dtype=weight_standard.dtype)
+        planar = weight_standard.new_tensor(np.stack([self.group.planar_matrix(h) for h in elements]))
         signs = [[self.group.sign(h) if i in self.pseudo_scalars else 1.0 for i in self.trivial] for h in elements]
         out = weight_standard.new_zeros(self.out_fields, len(elements), self.in_features)
         out[..., list(self.planar)] = th.einsum("hcj,fj->fhc", planar, weight_standard)
-        out[..., list(self.trivial)] = weight_trivial[:, None, :] * th.as_tensor(signs, dtype=weight_trivial.dtype)
+        out[..., list(self.trivial)] = weight_trivial[:, None, :] * weight_trivial.new_tensor(signs)
         return out.reshape(len(elements) * self.out_fields, self.in_features)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
