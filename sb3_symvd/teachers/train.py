@@ -36,6 +36,12 @@ from sb3_symvd.teachers.policy import PolicyTeacher, algorithm_class, teacher_me
 LEARNED_TEACHERS = ("drqfd", "td3bc")
 
 
+def _side(value: float, target: float, width: float) -> int:
+    """0 when ``|value - target| <= width`` (up to rounding: 0.4 - 0.25 is 0.15000000000000002), else the sign of
+    ``value - target``."""
+    return 0 if abs(value - target) <= width + 1e-9 else int(np.sign(value - target))
+
+
 def _env_name(env_id: str | Callable[..., gym.Env]) -> str:
     return env_id if isinstance(env_id, str) else getattr(env_id, "__name__", str(env_id))
 
@@ -202,10 +208,10 @@ def train_offline_teacher(
     max_gradient_steps: int = 20_000,
     eval_every: int = 250,
     n_screen_episodes: int = 20,
-    screen_margin: float = 0.15,
+    screen_margin: float = 0.25,
     n_final_episodes: int = 100,
     patience: int = 2,
-    max_refinements: int = 2,
+    max_refinements: int = 3,
     refine_factor: int = 5,
     seed: int = 0,
     env_kwargs: dict[str, Any] | None = None,
@@ -255,14 +261,14 @@ def train_offline_teacher(
         screen = measure(seed + 10_000, n_screen_episodes).mean_reward
         evaluation = BandEvaluation(steps, screen)
         evaluations.append(evaluation)
-        position = np.sign(screen - target) if abs(screen - target) > screen_margin else 0
+        position = _side(screen, target, screen_margin)
         if position == 0:
             confirmation = measure(seed + 20_000, n_final_episodes)
             evaluation.confirmed_reward = confirmation.mean_reward
             distance = abs(confirmation.mean_reward - target)
             if kept is None or distance < kept[0]:
                 kept = (distance, confirmation, steps, copy.deepcopy(model.get_parameters()))
-            position = np.sign(confirmation.mean_reward - target) if distance > tolerance else 0
+            position = _side(confirmation.mean_reward, target, tolerance)
         if verbose >= 1:
             print(f"{steps} updates: screen {screen:.3f}, confirmed {evaluation.confirmed_reward}", flush=True)
         if position == 0:
@@ -289,7 +295,7 @@ def train_offline_teacher(
         env_id=_env_name(env_id),
         target=target,
         tolerance=tolerance,
-        in_band=abs(confirmation.mean_reward - target) <= tolerance,
+        in_band=_side(confirmation.mean_reward, target, tolerance) == 0,
         gradient_steps=steps,
         teacher_reward=confirmation.mean_reward,
         teacher_reward_std_error=confirmation.std_error,
