@@ -15,9 +15,9 @@ import pytest
 
 import sb3_symvd  # noqa: F401  (registers the ids)
 from sb3_symvd.envs import DEFAULT_MAX_EPISODE_STEPS, ENV_IDS, make_env
-from sb3_symvd.envs.base import WORKSPACE, wrap_angle
+from sb3_symvd.envs.base import WORKSPACE, rotate_points, wrap_angle
 from sb3_symvd.envs.diagnostics import PenetrationMeter, press_and_lift, rotated_replay_agreement
-from sb3_symvd.symmetry import DTHETA
+from sb3_symvd.symmetry import C4, DTHETA, GroupElement
 
 #: The interpenetration that "a few millimetres" allows (metres; the deepest measured by benchmarks/env_physics.py
 #: over 40 planner and 10 random episodes per task is 5.7 mm).
@@ -127,6 +127,62 @@ def test_yaw_turns_are_never_clipped():
         yaw = env.scene_state()["gripper_yaw"]
         assert abs(wrap_angle(float(yaw) - expected, math.pi)) < 0.02
     env.close()
+
+
+# ------------------------------------------------------------------------------------------ the gripper's path
+#: A few moves and turns ``[p, dx, dy, dz, dtheta]`` from the start pose, staying inside the workspace.
+_MOVES = np.array(
+    [[1.0, 1.0, 0.0, -1.0, 1.0], [0.0, -1.0, 1.0, -0.5, -1.0], [-1.0, 0.5, -1.0, 0.5, 0.5], [0.0, -1.0, -1.0, 1.0, 1.0]]
+)
+
+
+def test_arm_path_is_the_straight_tcp_line():
+    """Every point of an action's arm path puts the TCP on the straight line to the target, its yaw turned in
+    proportion (to 1e-6 m and 1e-5 rad), from whatever posture the arm is in."""
+    env = make_env("BlockReaching", obs_size=16).unwrapped
+    env.reset(seed=0)
+    robot, rng = env.robot, np.random.default_rng(0)
+    for _ in range(5):
+        start, start_yaw = robot.target_tcp_pose()
+        target = np.clip(start + rng.uniform(-0.05, 0.05, 3), WORKSPACE[:, 0], WORKSPACE[:, 1])
+        turn = rng.uniform(-math.pi / 4, math.pi / 4)
+        _, path = robot.plan_arm(target, start_yaw + turn)
+        for s in np.linspace(0.05, 1.0, 20):
+            robot.drive_arm(path(s))
+            position, yaw = robot.target_tcp_pose()
+            np.testing.assert_allclose(position, start + (target - start) * s, atol=1e-6)
+            assert abs(math.remainder(yaw - start_yaw - turn * s, 2 * math.pi)) < 1e-5
+    env.close()
+
+
+def _tcp_path(monkeypatch, quarter_turns: int) -> np.ndarray:
+    """The TCP ``(n, 3)`` at every physics step of ``_MOVES`` turned by ``R_g`` in the turned scene, turned back."""
+    env = make_env("BlockReaching", obs_size=16, init_rotation=quarter_turns).unwrapped
+    env.reset(seed=0)
+    env.park(env.cube)
+    tcps, step = [], pb.stepSimulation
+
+    def recorded(*args, **kwargs):
+        step(*args, **kwargs)
+        tcps.append(env.gripper_position)
+
+    monkeypatch.setattr(pb, "stepSimulation", recorded)
+    for action in _MOVES:
+        env.step(C4.transform_action(action, GroupElement(quarter_turns)))
+    monkeypatch.undo()
+    env.close()
+    return rotate_points(np.array(tcps), -quarter_turns)
+
+
+def test_the_gripper_sweeps_the_turned_path_in_a_turned_scene(monkeypatch):
+    """The TCP measured at every physics step of a few moves and turns follows, in the k-turned scene driven by
+    R_g(a) (another arm posture), the turned path to 0.2 mm (measured: 0.08-0.11 mm; the joint-space ramp between the
+    end points used before: 2.7-3.5 mm here, up to 9 mm mid-move in planner episodes, where it made pushed blocks land
+    millimetres apart)."""
+    path = _tcp_path(monkeypatch, 0)
+    for k in (1, 2, 3):
+        deviation = np.abs(_tcp_path(monkeypatch, k) - path).max()
+        assert deviation < 2e-4, f"k={k}: the turned path is {1000 * deviation:.2f} mm off"
 
 
 # ------------------------------------------------------------------------------------------- rotated replay

@@ -6,8 +6,10 @@ Scene and robot
     constraint). Workspace ``WORKSPACE = [[0.3, 0.6], [-0.15, 0.15], [0.01, 0.25]]`` (x, y, z in metres,
     BulletArm's closed-loop workspace; the TCP is clipped to it); its centre ``WORKSPACE_CENTRE = (0.45, 0)`` is the
     centre of every C4 rotation. Each episode starts with the gripper at the centre, z 0.2, yaw 0, open. Physics at
-    240 Hz, ``n_substeps`` (24) sub-steps per action; the arm's joint targets follow a smoothstep ramp over the
-    first 21. A contact reflex (like the real Panda's) stops the arm for the rest of the action, back where the
+    240 Hz, ``n_substeps`` (24) sub-steps per action; the TCP's target moves along the straight line to the action's
+    target with a smoothstep profile over the first 21 (the arm's joint targets solved exactly at every sub-step, so
+    the gripper sweeps the same path in every arm posture: a scene and its quarter turn see the same contacts).
+    A contact reflex (like the real Panda's) stops the arm for the rest of the action, back where the
     strain began, once contacts press the hand up by more than ``PRESS_LIMIT`` while it moves down, or resist its
     motion by more than ``PUSH_LIMIT`` for ``PUSH_SUBSTEPS`` physics steps: without it the stiff arm drives fingers
     and objects centimetres into each other and the floor.
@@ -510,13 +512,13 @@ class ManipulationEnv(gym.Env):
             self.robot.teleport(self.gripper_position, self._yaw, self.robot.opening())
         self._yaw = yaw
         self.robot.set_gripper((action[self._gripper_index] + 1.0) / 2.0 * MAX_OPENING)
-        start, goal = self.robot.plan_arm(target, self._yaw)
+        start, path = self.robot.plan_arm(target, self._yaw)
         ramp = self.n_substeps - 3
         moving, strained, unstrained = True, 0, start
         for i in range(self.n_substeps):
             if moving and i < ramp:  # smoothstep profile: no velocity jump at either end (held objects do not slip)
                 s = (i + 1) / ramp
-                self.robot.drive_arm(start + (goal - start) * (s * s * (3.0 - 2.0 * s)))
+                self.robot.drive_arm(path(s * s * (3.0 - 2.0 * s)))
             pb.stepSimulation(physicsClientId=self.client)
             if moving:
                 contacts = self.robot.contact_forces()

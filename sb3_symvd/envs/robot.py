@@ -6,9 +6,9 @@ its yaw ``theta`` is the angle of the hand's x axis from world +x, and the finge
 equivalent modulo pi.
 
 Control: the target pose is solved with pybullet's damped IK (null space pulled toward a rest posture) and the
-seven arm joints follow it with position motors, their targets ramped in joint space over the physics sub-steps of
-one action (a near-straight Cartesian path for moves of a few centimetres). The fingers are
-force-limited position motors; grasps hold by contact friction (no grasp constraint).
+seven arm joints follow it with position motors, their targets ramped over the physics sub-steps of one action along
+the straight Cartesian line (each sub-step's targets solved exactly: the same TCP path in every arm posture). The
+fingers are force-limited position motors; grasps hold by contact friction (no grasp constraint).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import hashlib
 import math
 import os
 import tempfile
+from collections.abc import Callable
 from xml.etree import ElementTree
 
 import numpy as np
@@ -31,9 +32,10 @@ BASE_POSITION = (-0.05, 0.0, 0.0)
 MAX_OPENING = 0.08
 _REST = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, math.pi / 4)
 _DOWN_ROLL = math.pi
-#: Iterations of the final IK solve: enough to land within ~0.2 mm of the target anywhere in the workspace (30
-#: leave up to 2 mm near its edges, which differ between a scene and its quarter turn).
-_IK_ITERATIONS = 100
+#: Damping and iterations of the final IK solve: near-undamped steps land within ~1e-8 m of the target from the
+#: null-space solution (centimetres off) anywhere in the workspace.
+_NEWTON_DAMPING = 1e-4
+_NEWTON_ITERATIONS = 6
 
 
 class PandaRobot:
@@ -97,17 +99,14 @@ class PandaRobot:
         """Arm joint positions ``(7,)`` that put the TCP at ``position`` pointing down with ``yaw``.
 
         Solved on a private kinematic copy of the arm: a null-space solve toward the rest posture (within joint
-        limits) seeded at ``seed`` (default: the current arm state), then a plain damped solve seeded at that
-        solution (the null-space solve alone leaves errors of up to ~1 cm)."""
-        seed = self.arm_positions() if seed is None else seed
-        for joint, value in zip(ARM_JOINTS, seed):
-            pb.resetJointState(self._kin_body, joint, value, physicsClientId=self._kin_client)
-        orientation = pb.getQuaternionFromEuler([_DOWN_ROLL, 0.0, yaw])
+        limits) seeded at ``seed`` (default: the current arm state; it alone leaves errors of up to ~1 cm), then
+        :meth:`solve_near` from that solution."""
+        self._set_kinematic(self.arm_positions() if seed is None else seed)
         q = pb.calculateInverseKinematics(
             self._kin_body,
             TCP_LINK,
             list(position),
-            orientation,
+            pb.getQuaternionFromEuler([_DOWN_ROLL, 0.0, yaw]),
             lowerLimits=self._lower,
             upperLimits=self._upper,
             jointRanges=self._ranges,
@@ -116,24 +115,42 @@ class PandaRobot:
             residualThreshold=1e-5,
             physicsClientId=self._kin_client,
         )
-        for joint, value in zip(ARM_JOINTS, q):
-            pb.resetJointState(self._kin_body, joint, value, physicsClientId=self._kin_client)
+        return self.solve_near(np.asarray(q[:7]), position, yaw, iterations=_NEWTON_ITERATIONS)
+
+    def solve_near(self, seed: np.ndarray, position: np.ndarray, yaw: float, iterations: int = 2) -> np.ndarray:
+        """Arm joint positions ``(7,)`` near ``seed`` that put the TCP at ``position`` pointing down with ``yaw``,
+        to ~1e-8 m: near-undamped Gauss-Newton steps from ``seed`` (pybullet's default damping converges at ~10 %
+        per iteration and leaves errors of 0.1 mm after 100; a seed within a few millimetres needs 2 steps)."""
+        self._set_kinematic(seed)
         q = pb.calculateInverseKinematics(
             self._kin_body,
             TCP_LINK,
             list(position),
-            orientation,
-            maxNumIterations=_IK_ITERATIONS,
-            residualThreshold=1e-6,
+            pb.getQuaternionFromEuler([_DOWN_ROLL, 0.0, yaw]),
+            jointDamping=[_NEWTON_DAMPING] * 9,
+            maxNumIterations=iterations,
+            residualThreshold=1e-10,
             physicsClientId=self._kin_client,
         )
         return np.asarray(q[:7])
 
+    def _set_kinematic(self, q: np.ndarray) -> None:
+        pb.resetJointStatesMultiDof(
+            self._kin_body, ARM_JOINTS, [[value] for value in q], physicsClientId=self._kin_client
+        )
+
+    def target_tcp_pose(self) -> tuple[np.ndarray, float]:
+        """The TCP position ``(3,)`` and yaw where the arm's current joint targets put it (forward kinematics)."""
+        self._set_kinematic(self._arm_targets)
+        state = pb.getLinkState(
+            self._kin_body, TCP_LINK, computeForwardKinematics=True, physicsClientId=self._kin_client
+        )
+        return _position_and_yaw(state)
+
     def tcp_pose(self) -> tuple[np.ndarray, float]:
         """The measured TCP position ``(3,)`` and yaw (radians, in ``(-pi, pi]``)."""
         state = pb.getLinkState(self.body, TCP_LINK, computeForwardKinematics=True, physicsClientId=self.client)
-        x_axis = np.asarray(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)[:, 0]
-        return np.asarray(state[4]), math.atan2(x_axis[1], x_axis[0])
+        return _position_and_yaw(state)
 
     def opening(self) -> float:
         """Measured distance between the finger pads (metres)."""
@@ -175,9 +192,26 @@ class PandaRobot:
             physicsClientId=self.client,
         )
 
-    def plan_arm(self, position: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
-        """Start and goal joint targets for moving the TCP to ``position``/``yaw``."""
-        return self._arm_targets.copy(), self.inverse_kinematics(position, yaw)
+    def plan_arm(self, position: np.ndarray, yaw: float) -> tuple[np.ndarray, Callable[[float], np.ndarray]]:
+        """A move of the TCP to ``position``/``yaw``: the arm's current joint targets ``(7,)`` and the joint targets
+        ``path(s)`` ``(7,)`` at the fraction ``s`` in [0, 1] of the way, on the straight line from where the current
+        targets put the TCP, its yaw turned in proportion (by less than half a turn).
+
+        Every point is solved exactly (:meth:`solve_near`, seeded on the joint-space line between the end points):
+        a joint-space line alone bows off the straight path by up to ~1 cm, differently in every arm posture, so
+        a scene and its quarter turn (another posture) would be swept differently."""
+        start, goal = self._arm_targets.copy(), self.inverse_kinematics(position, yaw)
+        start_position, start_yaw = self.target_tcp_pose()
+        move = np.asarray(position, dtype=np.float64) - start_position
+        turn = math.remainder(yaw - start_yaw, 2 * math.pi)
+        last = [0.0, start]  # the previous point (s, joints): seeded from it, one Gauss-Newton step is exact
+
+        def path(s: float) -> np.ndarray:
+            seed = last[1] + (goal - start) * (s - last[0])
+            last[:] = s, self.solve_near(seed, start_position + move * s, start_yaw + turn * s, iterations=1)
+            return last[1]
+
+        return start, path
 
     @property
     def arm_targets(self) -> np.ndarray:
@@ -230,6 +264,12 @@ class PandaRobot:
         left_normals = [np.asarray(pt[7]) for pt in left if abs(pt[7][2]) < max_normal_z]
         right_normals = [np.asarray(pt[7]) for pt in right if abs(pt[7][2]) < max_normal_z]
         return any(float(a @ b) < 0.0 for a in left_normals for b in right_normals)
+
+
+def _position_and_yaw(link_state) -> tuple[np.ndarray, float]:
+    """A ``getLinkState`` world position ``(3,)`` and the yaw of the link's x axis."""
+    x_axis = np.asarray(pb.getMatrixFromQuaternion(link_state[5])).reshape(3, 3)[:, 0]
+    return np.asarray(link_state[4]), math.atan2(x_axis[1], x_axis[0])
 
 
 def _kinematic_urdf(path: str) -> str:
