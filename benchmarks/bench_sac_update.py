@@ -274,6 +274,11 @@ def main() -> None:
         default=["equi-n64-128", "equi-cpu-64"],
         help="also time these with the glibc allocator defaults (the rest runs with the tuned allocator)",
     )
+    parser.add_argument(
+        "--ratio-to",
+        metavar="VARIANT",
+        help="also print each variant's per-round time over this one's (median and range over rounds, wall and CPU)",
+    )
     args = parser.parse_args()
     if args.threads:
         th.set_num_threads(args.threads)
@@ -326,6 +331,21 @@ def main() -> None:
             f"{n_params(model):,} | {flops[name]:.1f} | {flops[name] / med:.0f} | "
             f"{100 * flops[name] / med / peak:.0f}% | {latency:.2f} |"
         )
+    if args.ratio_to in models:
+        print_ratios(times, (args.ratio_to, True))
+
+
+def print_ratios(times: dict[tuple[str, bool], list[tuple[float, float]]], reference: tuple[str, bool]) -> None:
+    """Per-round ``time(reference) / time(variant)`` (how many times faster the reference is), median and range."""
+    print(f"\n| variant | {reference[0]} is faster by (wall: median, range) | (CPU: median, range) |\n|---|---|---|")
+    for run, rows in times.items():
+        if run == reference:
+            continue
+        line = f"| {run[0]}{'' if run[1] else ' (glibc default)'} |"
+        for k in (0, 1):  # 0: wall, 1: CPU
+            ratios = [variant[k] / ref[k] for variant, ref in zip(rows, times[reference])]
+            line += f" {statistics.median(ratios):.2f}x ({min(ratios):.2f}-{max(ratios):.2f}) |"
+        print(line)
 
 
 if __name__ == "__main__":
