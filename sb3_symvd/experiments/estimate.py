@@ -25,9 +25,11 @@ class StepCost:
     source: str
 
 
-#: The cost before any run of a sweep has finished: the CPU preset on block reaching, measured 2026-12-15
-#: (``results/seven_task/README.md``: a 1,500-step run of each configuration).
-PRIOR = StepCost(cpu_s=0.14, wall_s=0.14, source="prior (no finished run to measure yet)")
+#: The cost before any run of a sweep has finished, from the README's block-reaching run of the CPU preset
+#: (``results/cpu_reaching_1500``: 12 runs of 1,500 env steps with 100 planner demonstrations in 22.5 min on 2
+#: workers, idle machine): 0.15 s per env step, demonstrations and evaluations included. A learned teacher costs
+#: more (its network labels every step), so the first finished runs replace this number.
+PRIOR = StepCost(cpu_s=0.15, wall_s=0.15, source="prior from results/cpu_reaching_1500 (no finished run here yet)")
 
 
 @dataclass(frozen=True)
