@@ -12,6 +12,7 @@ cores), and reports student steps per second of wall time for the whole machine.
     python benchmarks/bench_student_step.py                       # the README table, JSON to results/bench/
     python benchmarks/bench_student_step.py --sides 64 --rounds 3 --no-sweep
     python benchmarks/bench_student_step.py --profile symvdsac-fast-64   # op-level breakdown (1 thread)
+    python benchmarks/bench_student_step.py --levers symvdsac-fast-64    # each fast path against its alternative
 
 Variants: ``symvdsac-fast-<side>`` (``CPU_PRESET_POLICY_KWARGS["fast"]``, planner teacher, symmetric distillation),
 ``symvdsac-fast-shared-<side>`` (the same with ``share_features_extractor=True``), ``sb3-cnn-<side>`` (SB3 ``SAC``,
@@ -27,12 +28,14 @@ import os
 import platform
 import statistics
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import torch as th
+import torch.nn.functional as F
 from bench_sac_update import predict_ms  # the same latency measurement (this script's folder is on sys.path)
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -40,7 +43,8 @@ from stable_baselines3.common.logger import Logger
 
 import sb3_symvd  # noqa: F401  (registers the symvd/ ids)
 from sb3_symvd import SymVDSAC
-from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS
+from sb3_symvd.common.equivariant import ExpandedFilter, _conv2d
+from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, EquiCnnExtractor
 
 TASK = "symvd/BlockPulling-v0"
 BATCH = 64
@@ -187,6 +191,120 @@ def profile(name: str, steps: int) -> None:
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=30))
 
 
+# ----------------------------------------------------------------------------------------------------------- levers
+def _cpu_ms(fn: Callable[[], object], reps: int) -> float:
+    """Median process CPU ms of ``fn`` over ``reps`` calls (after one warm-up call)."""
+    fn()
+    times = []
+    for _ in range(reps):
+        start = time.process_time()
+        fn()
+        times.append(time.process_time() - start)
+    return 1e3 * statistics.median(times)
+
+
+def _set_channels_last(model: BaseAlgorithm, enabled: bool) -> None:
+    for module in model.policy.modules():
+        if isinstance(module, EquiCnnExtractor):
+            module.channels_last = enabled
+
+
+def lever_pairs(model: BaseAlgorithm) -> dict[str, tuple[Callable[[], object], Callable[[], object]]]:
+    """``lever: (the alternative, the path this package takes)`` on ``model`` (a SymVDSAC variant)."""
+    layers = [
+        m
+        for net in (model.actor, model.critic)
+        for m in net.modules()
+        if isinstance(m, ExpandedFilter) and m._index is not None
+    ]
+    flats = [(th.cat([p.reshape(-1) for p in m._filter_params()]), m) for m in layers]
+
+    def take_all() -> list[th.Tensor]:  # the previous expansion: one take (+ the signed source)
+        return [(th.cat([f, -f, f.new_zeros(1)]) if m._signed else f).take(m._index) for f, m in flats]
+
+    def backward(expand: Callable[[], list[th.Tensor]]) -> Callable[[], object]:
+        return lambda: th.autograd.backward([w.sum() for w in expand()])
+
+    batch = model.replay_buffer.sample(BATCH)
+    encoder = model.actor.features_extractor.cnn
+    convs = [i for i, m in enumerate(encoder) if isinstance(m, ExpandedFilter)]
+    with th.no_grad():
+        last_input = encoder[: convs[-1]](batch.observations.contiguous(memory_format=th.channels_last))
+    last = encoder[convs[-1]]
+    x = last_input.detach().requires_grad_(True)
+
+    def last_layer(linear: bool) -> Callable[[], object]:
+        def run() -> None:
+            bias = last.bias.repeat_interleave(last.group.order)
+            if linear:
+                y = _conv2d(x, last.expand(), bias, last.stride, last.padding)
+            else:
+                y = F.conv2d(x, last.expand(), bias, stride=last.stride, padding=last.padding)
+            y.sum().backward()
+
+        return run
+
+    one_obs = batch.observations[:1]
+
+    def one_obs_encoder(channels_last: bool) -> Callable[[], object]:
+        def run() -> None:
+            with th.no_grad():
+                obs = one_obs.contiguous(memory_format=th.channels_last) if channels_last else one_obs
+                encoder(obs)
+
+        return run
+
+    def update(channels_last: bool) -> Callable[[], object]:
+        def run() -> None:
+            _set_channels_last(model, channels_last)
+            try:
+                model.train(1, BATCH)
+            finally:
+                _set_channels_last(model, True)
+
+        return run
+
+    return {
+        "filter expansion of the actor + critic layers, forward: take vs index_select": (
+            take_all,
+            lambda: [m.expand() for m in layers],
+        ),
+        "the same, forward + backward": (backward(take_all), backward(lambda: [m.expand() for m in layers])),
+        f"last encoder layer ({tuple(x.shape[1:])} -> 1x1), forward + backward, batch {BATCH}: conv2d vs linear": (
+            last_layer(False),
+            last_layer(True),
+        ),
+        "encoder forward of one observation (predict): channels-last vs contiguous": (
+            one_obs_encoder(True),
+            one_obs_encoder(False),
+        ),
+        f"SAC update (train, batch {BATCH}): contiguous vs channels-last": (update(False), update(True)),
+    }
+
+
+def levers(name: str, rounds: int, reps: int = 10) -> None:
+    """CPU ms of each lever's alternative and of the path taken, 1 thread, interleaved rounds; ratio per round."""
+    th.set_num_threads(1)
+    model = make_model(name)
+    model.policy.set_training_mode(True)
+    pairs = lever_pairs(model)
+    times: dict[str, tuple[list[float], list[float]]] = {lever: ([], []) for lever in pairs}
+    for r in range(rounds):
+        for lever, (alternative, taken) in pairs.items():
+            order = (0, 1) if r % 2 == 0 else (1, 0)
+            for k in order:
+                times[lever][k].append(_cpu_ms((alternative, taken)[k], reps))
+    print(f"{name}, 1 thread, {rounds} interleaved rounds x {reps} calls, CPU ms (median); load {load()}\n")
+    print("| lever: alternative vs the path taken | alternative ms | taken ms | taken / alternative (median, range) |")
+    print("|---|---|---|---|")
+    for lever, (alt, taken) in times.items():
+        ratios = [b / a for a, b in zip(alt, taken)]
+        print(
+            f"| {lever} | {statistics.median(alt):.2f} | {statistics.median(taken):.2f} | "
+            f"{statistics.median(ratios):.2f} ({min(ratios):.2f}-{max(ratios):.2f}) |"
+        )
+
+
 # ------------------------------------------------------------------------------------------------------------ output
 def markdown(table: dict[str, Any], sweeps: list[dict[str, Any]]) -> str:
     lines = [
@@ -220,10 +338,14 @@ def main() -> None:
     parser.add_argument("--sweep-steps", type=int, default=100, help="student steps per process in the sweep")
     parser.add_argument("--no-sweep", action="store_true")
     parser.add_argument("--profile", metavar="VARIANT", help="print the op-level profile of one variant and exit")
+    parser.add_argument("--levers", metavar="VARIANT", help="time each fast path against its alternative and exit")
     parser.add_argument("--json", type=Path, default=RESULTS / "student_step.json")
     args = parser.parse_args()
     if args.profile:
         profile(args.profile, args.steps)
+        return
+    if args.levers:
+        levers(args.levers, args.rounds)
         return
     started, load_before = datetime.now(UTC).isoformat(timespec="seconds"), load()
     names = [f"{v}-{side}" for side in args.sides for v in args.variants]
