@@ -188,8 +188,9 @@ def test_the_gripper_sweeps_the_turned_path_in_a_turned_scene(monkeypatch):
 # ------------------------------------------------------------------------------------------- rotated replay
 def test_rotated_replay_gives_the_same_outcome(task_id):
     """Planner episodes replayed with R_g(a) in the k-rotated initial scene end the same way, for k = 1, 2, 3: at
-    least 8 of the 9 replays of 3 episodes here (a replay whose success comes a step later than the original's, by
-    millimetres, counts as a disagreement); the slow test checks >= 95 % per k over 40 episodes."""
+    least 8 of the 9 replays of 3 episodes here (a replay whose success comes a step later than the original's, a
+    block a millimetre short, counts as a disagreement: block pulling's seed 0 at k = 2); the slow test checks
+    >= 95 % per k over 40 episodes."""
     result = rotated_replay_agreement(task_id, range(3), obs_size=16)
     assert sum(result["agreement"].values()) * 3 >= 8, result
 
