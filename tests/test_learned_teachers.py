@@ -193,6 +193,7 @@ def test_offline_teacher_keeps_the_first_confirmation_in_band_and_takes_no_env_s
     assert result.demo_reward == 1.0 and result.n_demo_episodes == 4 and result.train_cpu_s > 0
     record = json.loads((tmp_path / "toy" / "td3bc.teacher.json").read_text())
     assert record["teacher_reward"] == result.teacher_reward and record["algo_kwargs"]["n_demo_episodes"] == 4
+    assert record["checkpoint_rule"]["eval_every"] == 5
     teacher = make_teacher({"kind": "policy", "path": str(tmp_path / "toy" / "td3bc.zip")})
     env = make_seeded_vec_env(ToyReachGraspEnv, n_envs=1, seed=20_000)
     assert evaluate_teacher(teacher, env, 6).mean_reward == pytest.approx(result.teacher_reward)

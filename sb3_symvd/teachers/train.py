@@ -210,7 +210,7 @@ def train_offline_teacher(
     n_screen_episodes: int = 20,
     screen_margin: float = 0.25,
     n_final_episodes: int = 100,
-    patience: int = 2,
+    patience: int = 1,
     max_refinements: int = 3,
     refine_factor: int = 5,
     seed: int = 0,
@@ -313,7 +313,16 @@ def train_offline_teacher(
     if save_path is not None:
         Path(save_path).parent.mkdir(parents=True, exist_ok=True)
         model.save(save_path)
-        record = {**asdict(result), "env_kwargs": env_kwargs or {}, "algo_kwargs": kwargs}
+        rule = {
+            "eval_every": eval_every,
+            "n_screen_episodes": n_screen_episodes,
+            "screen_margin": screen_margin,
+            "patience": patience,
+            "max_refinements": max_refinements,
+            "refine_factor": refine_factor,
+            "max_gradient_steps": max_gradient_steps,
+        }
+        record = {**asdict(result), "env_kwargs": env_kwargs or {}, "algo_kwargs": kwargs, "checkpoint_rule": rule}
         teacher_metadata_path(result.model_path).write_text(json.dumps(record, indent=2, default=repr) + "\n")
     return model, result
 
