@@ -118,9 +118,10 @@ class PandaRobot:
         return self.solve_near(np.asarray(q[:7]), position, yaw, iterations=_NEWTON_ITERATIONS)
 
     def solve_near(self, seed: np.ndarray, position: np.ndarray, yaw: float, iterations: int = 2) -> np.ndarray:
-        """Arm joint positions ``(7,)`` near ``seed`` that put the TCP at ``position`` pointing down with ``yaw``,
-        to ~1e-8 m: near-undamped Gauss-Newton steps from ``seed`` (pybullet's default damping converges at ~10 %
-        per iteration and leaves errors of 0.1 mm after 100; a seed within a few millimetres needs 2 steps)."""
+        """Arm joint positions ``(7,)`` near ``seed`` that put the TCP at ``position`` pointing down with ``yaw``:
+        near-undamped Gauss-Newton steps from ``seed``. From a seed a few millimetres off, 2 steps land within ~1e-8
+        m and 1 step within ~1e-6 m (pybullet's default damping gains only ~10 % per iteration: 0.1 mm left after
+        100)."""
         self._set_kinematic(seed)
         q = pb.calculateInverseKinematics(
             self._kin_body,
@@ -204,7 +205,7 @@ class PandaRobot:
         start_position, start_yaw = self.target_tcp_pose()
         move = np.asarray(position, dtype=np.float64) - start_position
         turn = math.remainder(yaw - start_yaw, 2 * math.pi)
-        last = [0.0, start]  # the previous point (s, joints): seeded from it, one Gauss-Newton step is exact
+        last = [0.0, start]  # the previous point (s, joints): seeded from it, one step lands within ~1e-6 m
 
         def path(s: float) -> np.ndarray:
             seed = last[1] + (goal - start) * (s - last[0])
