@@ -46,6 +46,25 @@ def layer_errors(seed: int, obs: th.Tensor) -> dict[str, float]:
         )
 
 
+def smooth_filter_errors(seed: int, obs: th.Tensor, kernel_size: int) -> dict[str, float]:
+    """The lifting convolution's error with random filters against smooth ones (a Gaussian times its x coordinate,
+    random amplitudes): how much of C8's error is the bilinear turn of unsmooth small filters."""
+    th.manual_seed(seed)
+    lift = LiftingConv(2, 4, kernel_size, 1, kernel_size // 2, group=C8)
+    centred = th.arange(kernel_size) - (kernel_size - 1) / 2
+    rows, cols = th.meshgrid(centred, centred, indexing="ij")
+    smooth = rows * th.exp(-(rows**2 + cols**2) / (kernel_size / 3) ** 2) * th.randn(4, 2, 1, 1)
+    errors = {}
+    with th.no_grad():
+        for name, weight in (("random", lift.weight.clone()), ("smooth", smooth)):
+            lift.weight.copy_(weight)
+            expected = C8.transform_regular(lift(obs), EIGHTH_TURN)
+            errors[f"{kernel_size}x{kernel_size} {name}"] = relative_error(
+                lift(C8.transform_image(obs, EIGHTH_TURN)), expected
+            )
+    return errors
+
+
 def policy_errors(seed: int, group: str, obs: th.Tensor) -> dict[str, float]:
     th.manual_seed(seed)
     return c8_errors(EquiCnnPolicy(IMAGE, ACTIONS, lambda _: 1e-3, **TINY, group=group), obs, EIGHTH_TURN)
@@ -63,6 +82,9 @@ def main() -> None:
     results = {
         "what": "relative equivariance error under a 45 degree turn, smooth 2x32x32 images, 10 initialisations",
         "C8 layers": summary([layer_errors(seed, obs) for seed in SEEDS]),
+        "C8 lifting conv, random vs smooth filters": summary(
+            [{k: v for size in (3, 5, 7) for k, v in smooth_filter_errors(seed, obs, size).items()} for seed in SEEDS]
+        ),
         "C8 policy": summary([policy_errors(seed, "C8", obs) for seed in SEEDS]),
         # C4's planar log-stds swap under quarter turns only; under 45 degrees no invariant reference exists for them
         "C4 policy": {
