@@ -321,3 +321,20 @@ def test_a_run_finished_before_a_new_preset_field_still_counts_as_done(tmp_path)
     (spec.path / "spec.json").write_text(json.dumps(stored))
     with pytest.raises(ValueError, match="finished run with other settings"):
         spec.is_done()
+
+
+def test_plot_two_sweeps_side_by_side(tmp_path, capsys):
+    for name in ("world", "orientation"):
+        small_results()[lambda f: f.task == "block_reaching"].to_csv(tmp_path / f"{name}.csv", index=False)
+    paths = [str(tmp_path / "world.csv"), str(tmp_path / "orientation.csv")]
+    assert (
+        main(
+            ["plot", "--results", *paths, "--labels", "world bias", "orientation bias", "--out", str(tmp_path / "both")]
+        )
+        == 0
+    )
+    header = (tmp_path / "both.md").read_text().splitlines()[0]
+    assert "block reaching (orientation bias)" in header and "block reaching (world bias)" in header
+    with pytest.raises(SystemExit) as exit_info:
+        main(["plot", "--results", *paths])
+    assert exit_info.value.code == 2 and "need --labels" in capsys.readouterr().err

@@ -28,6 +28,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
+
 from sb3_symvd.common.cli import HelpFormatter, plain
 from sb3_symvd.common.hyperparams import check_hyperparams
 from sb3_symvd.experiments.configs import EXPERIMENTS, PRESETS, TASKS, Preset, get_preset
@@ -126,8 +128,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep_arguments(run, ["block_reaching", "block_pulling"])
 
     plot = commands.add_parser("plot", formatter_class=HelpFormatter, help="figures and table from a sweep's CSV")
-    plot.add_argument("--results", required=True, help="the tidy CSV written by `run`")
-    plot.add_argument("--out", default=None, help="output prefix (default: the CSV path without .csv)")
+    plot.add_argument("--results", required=True, nargs="+", help="the tidy CSV(s) written by `run`")
+    plot.add_argument(
+        "--labels",
+        nargs="+",
+        default=None,
+        help="one per CSV: side by side, each task panel named '<task> (<label>)' (e.g. two teachers' sweeps)",
+    )
+    plot.add_argument("--out", default=None, help="output prefix (default: the first CSV path without .csv)")
 
     general = commands.add_parser(
         "generalisation",
@@ -187,6 +195,21 @@ def _sweep_and_collect(args, experiment: str, **plan_kwargs):
     return specs, frame, report, out
 
 
+def combined_results(paths: list[str], labels: list[str] | None = None):
+    """One CSV as it is, or several side by side: with ``labels``, each CSV's tasks become ``"<task> (<label>)"``."""
+    if labels is None:
+        if len(paths) > 1:
+            raise ValueError(f"{len(paths)} CSVs need --labels (one each) to tell their tasks apart")
+        return load_results(paths[0])
+    if len(labels) != len(paths):
+        raise ValueError(f"--labels needs one label per CSV: {len(paths)} CSV(s), {len(labels)} label(s)")
+    frames = [
+        load_results(path).assign(task=lambda f, label=label: f["task"] + f" ({label})")
+        for path, label in zip(paths, labels)
+    ]
+    return pd.concat(frames, ignore_index=True)
+
+
 def exit_status(report) -> int:
     """0: every run finished; 130: Ctrl-C stopped the sweep; 1: a run failed after its retries; 3: runs were left
     to another live process (busy), so the results are incomplete."""
@@ -208,8 +231,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace) -> int:
     if args.command == "plot":
-        frame = load_results(args.results)
-        prefix = Path(args.out) if args.out else Path(args.results).with_suffix("")
+        frame = combined_results(args.results, args.labels)
+        prefix = Path(args.out) if args.out else Path(args.results[0]).with_suffix("")
         for path in write_figures(frame, prefix, title=prefix.name):
             print(f"wrote {path}")
         return 0
