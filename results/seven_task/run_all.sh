@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# The seven-task experiment (issue 14): 4 configurations x 7 tasks x 3 seeds with the learned lightweight teachers,
+# task by task, at the lowest CPU priority, one run at a time. Resumable: finished runs are skipped, so re-running
+# this script continues where it stopped. Each task starts once its teacher checkpoint is committed; when a task
+# finishes, the cumulative CSV, figures and table are committed.
+#
+#   nohup results/seven_task/run_all.sh > /tmp/seven_task.log 2>&1 &      (from the repository root)
+set -u
+cd "$(git rev-parse --show-toplevel)"
+TASKS=(block_reaching block_pushing block_pulling object_picking drawer_opening block_in_bowl block_stacking)
+SEEDS=${SEEDS:-3}
+finished=()
+for task in "${TASKS[@]}"; do
+  until git ls-files --error-unmatch "results/teachers/$task/td3bc.zip" > /dev/null 2>&1; do
+    echo "$(date -u +%H:%M) waiting for the committed teacher results/teachers/$task/td3bc.zip"
+    sleep 120
+  done
+  finished+=("$task")
+  OMP_NUM_THREADS=1 nice -n 10 python -m sb3_symvd.experiments run --experiment distillation \
+    --preset cpu_lightweight --tasks "${finished[@]}" --seeds "$SEEDS" --workers 1 --display plain \
+    --out results/seven_task
+  status=$?
+  if [ "$status" -ne 0 ]; then
+    echo "sweep exited $status on $task: stopping (re-run this script to resume)"
+    exit "$status"
+  fi
+  for attempt in 1 2 3 4 5; do
+    git add results/seven_task/distillation.csv results/seven_task/distillation.md \
+      results/seven_task/distillation.png results/seven_task/distillation_aggregate.png &&
+      git commit -m "results/seven_task: $task finished ($SEEDS seeds x 4 configurations, cumulative CSV)" \
+        -- results/seven_task/distillation.csv results/seven_task/distillation.md \
+        results/seven_task/distillation.png results/seven_task/distillation_aggregate.png && break
+    sleep 10  # another helper's commit holds the index lock
+  done
+done
