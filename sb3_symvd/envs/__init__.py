@@ -86,7 +86,7 @@ TASK_TABLE: dict[str, Task] = {
         Task("BlockPulling", "sb3_symvd.envs.block_pulling:BlockPullingEnv", 0.287, _biased_planner(0.515625)),
         Task("DrawerOpening", "sb3_symvd.envs.drawer_opening:DrawerOpeningEnv", 0.441),
         Task("BlockStacking", "sb3_symvd.envs.block_stacking:BlockStackingEnv", 0.660),
-        Task("BlockReaching", "sb3_symvd.envs.block_reaching:BlockReachingEnv", 0.460, _biased_planner(2.75)),
+        Task("BlockReaching", "sb3_symvd.envs.block_reaching:BlockReachingEnv", 0.460, _biased_planner(2.0)),
         Task("BlockPushing", "sb3_symvd.envs.block_pushing:BlockPushingEnv", 0.475),
         Task("BlockInBowl", "sb3_symvd.envs.block_in_bowl:BlockInBowlEnv", 0.514),
         Task("ObjectPicking", "sb3_symvd.envs.object_picking:ObjectPickingEnv", 0.493),

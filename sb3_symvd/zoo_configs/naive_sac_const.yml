@@ -134,7 +134,7 @@ symvd/BlockReaching-v0:
   teacher:
     bias: [0.0, 1.0]
     bias_mode: orientation
-    bias_scale: 2.75
+    bias_scale: 2.0
     kind: imperfect_planner
   train_freq: 1
 symvd/BlockStacking-v0:
