@@ -104,8 +104,15 @@ class E2cnnExtractor(EquiCnnExtractor):
     """The same regular fields as :class:`EquiCnnExtractor`, built from e2cnn ``R2Conv`` / ``PointwiseMaxPool``."""
 
     def __init__(
-        self, observation_space: spaces.Box, n_hidden: int = 64, encoder: str = "reference", channels_last: bool = False
+        self,
+        observation_space: spaces.Box,
+        n_hidden: int = 64,
+        encoder: str = "reference",
+        channels_last: bool = False,
+        group: str = "C4",
     ):
+        if group != "C4":
+            raise ValueError(f"the e2cnn/escnn comparison encoders are built for C4 only, got group={group!r}")
         super().__init__(observation_space, n_hidden, encoder, channels_last)
         self.library = self.import_library()
         enn, gspace = self.library.nn, self.gspace()
