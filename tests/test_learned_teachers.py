@@ -186,7 +186,7 @@ def offline(tmp_path=None, **kwargs) -> dict:
 def test_offline_teacher_keeps_the_first_confirmation_in_band_and_takes_no_env_step(tmp_path):
     # every reward in [0, 1] lies within 1 of 0.5: the first screen is confirmed and stops training
     model, result = train_offline_teacher(
-        "td3bc", ToyReachGraspEnv, target=0.5, tolerance=0.5, screen_margin=0.5, **offline(tmp_path)
+        "td3bc", ToyReachGraspEnv, target=0.5, tolerance=0.5, screen_window=(-0.5, 0.5), **offline(tmp_path)
     )
     assert result.in_band and result.gradient_steps == 5 and model.num_timesteps == 0
     assert len(result.evaluations) == 1 and result.evaluations[0].confirmed_reward == result.teacher_reward
@@ -202,7 +202,7 @@ def test_offline_teacher_keeps_the_first_confirmation_in_band_and_takes_no_env_s
 def test_offline_teacher_stops_once_past_the_band_and_reports_a_miss():
     # a target below every reward: each screen lies above the window, so training stops after `patience` of them
     _, result = train_offline_teacher(
-        "td3bc", ToyReachGraspEnv, target=-0.5, screen_margin=0.1, patience=2, max_refinements=0, **offline()
+        "td3bc", ToyReachGraspEnv, target=-0.5, screen_window=(-0.1, 0.1), patience=2, max_refinements=0, **offline()
     )
     assert not result.in_band and result.gradient_steps == 10 and len(result.evaluations) == 2
     assert all(evaluation.confirmed_reward is None for evaluation in result.evaluations)
@@ -210,7 +210,7 @@ def test_offline_teacher_stops_once_past_the_band_and_reports_a_miss():
 
 def test_offline_teacher_past_the_band_goes_back_and_evaluates_more_often():
     _, result = train_offline_teacher(
-        "td3bc", ToyReachGraspEnv, target=-0.5, screen_margin=0.1, patience=2, max_refinements=1, **offline()
+        "td3bc", ToyReachGraspEnv, target=-0.5, screen_window=(-0.1, 0.1), patience=2, max_refinements=1, **offline()
     )
     # 5, 10 above -> back to the last checkpoint below (0 updates), every 5 // 5 = 1 update: 1, 2 above -> stop
     assert [evaluation.gradient_steps for evaluation in result.evaluations] == [5, 10, 1, 2]
@@ -218,7 +218,7 @@ def test_offline_teacher_past_the_band_goes_back_and_evaluates_more_often():
 
 
 def test_offline_teacher_without_a_confirmation_runs_to_the_budget():
-    _, result = train_offline_teacher("td3bc", ToyReachGraspEnv, target=2.0, screen_margin=0.1, **offline())
+    _, result = train_offline_teacher("td3bc", ToyReachGraspEnv, target=2.0, screen_window=(-0.1, 0.1), **offline())
     assert not result.in_band and result.gradient_steps == 20 and len(result.evaluations) == 4
     with pytest.raises(ValueError, match="eval_every"):
         train_offline_teacher("td3bc", ToyReachGraspEnv, eval_every=50, max_gradient_steps=20)

@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -36,10 +35,9 @@ from sb3_symvd.teachers.policy import PolicyTeacher, algorithm_class, teacher_me
 LEARNED_TEACHERS = ("drqfd", "td3bc")
 
 
-def _side(value: float, target: float, width: float) -> int:
-    """0 when ``|value - target| <= width`` (up to rounding: 0.4 - 0.25 is 0.15000000000000002), else the sign of
-    ``value - target``."""
-    return 0 if abs(value - target) <= width + 1e-9 else int(np.sign(value - target))
+def _side(value: float, low: float, high: float) -> int:
+    """0 when ``low <= value <= high`` (up to rounding: 0.4 - 0.15 is 0.25000000000000006), -1 below, 1 above."""
+    return -1 if value < low - 1e-9 else int(value > high + 1e-9)
 
 
 def _env_name(env_id: str | Callable[..., gym.Env]) -> str:
@@ -208,7 +206,7 @@ def train_offline_teacher(
     max_gradient_steps: int = 20_000,
     eval_every: int = 250,
     n_screen_episodes: int = 20,
-    screen_margin: float = 0.25,
+    screen_window: tuple[float, float] = (-0.1, 0.25),
     n_final_episodes: int = 100,
     patience: int = 1,
     max_refinements: int = 3,
@@ -225,8 +223,11 @@ def train_offline_teacher(
     The model collects its ``n_demo_episodes`` planner demonstrations (``learn(0)``), then only updates on them
     (``model.train``): no env step is taken except in evaluations. Checkpoint rule: every ``eval_every`` updates
     the deterministic policy is screened over ``n_screen_episodes`` (the same seeded episodes each time, from
-    ``seed + 10_000``); a screen within ``screen_margin`` of the target is confirmed over ``n_final_episodes``
+    ``seed + 10_000``); a screen within ``target + screen_window`` is confirmed over ``n_final_episodes``
     (seeds from ``seed + 20_000``); the first confirmation within ``tolerance`` stops training and is the teacher.
+    The window reaches further up than down: a 20-episode screen of a 0.4 policy reads 0.25-0.55 (one SE 0.11), and
+    a confirmation of a failing policy costs 100 full-length episodes. Confirmations draw no training randomness, so
+    the window changes the cost and which checkpoints are candidates, not the training path.
     A policy can pass the band between two evaluations (reaching jumps from 0.2 to 1.0 in 250 updates): once
     ``patience`` evaluations in a row lie above it (a screen above the window, or a confirmation above the band),
     training goes back to the last checkpoint below the band (weights and optimizer states) and goes on evaluating
@@ -261,14 +262,14 @@ def train_offline_teacher(
         screen = measure(seed + 10_000, n_screen_episodes).mean_reward
         evaluation = BandEvaluation(steps, screen)
         evaluations.append(evaluation)
-        position = _side(screen, target, screen_margin)
+        position = _side(screen, target + screen_window[0], target + screen_window[1])
         if position == 0:
             confirmation = measure(seed + 20_000, n_final_episodes)
             evaluation.confirmed_reward = confirmation.mean_reward
             distance = abs(confirmation.mean_reward - target)
             if kept is None or distance < kept[0]:
                 kept = (distance, confirmation, steps, copy.deepcopy(model.get_parameters()))
-            position = _side(confirmation.mean_reward, target, tolerance)
+            position = _side(confirmation.mean_reward, target - tolerance, target + tolerance)
         if verbose >= 1:
             print(f"{steps} updates: screen {screen:.3f}, confirmed {evaluation.confirmed_reward}", flush=True)
         if position == 0:
@@ -295,7 +296,7 @@ def train_offline_teacher(
         env_id=_env_name(env_id),
         target=target,
         tolerance=tolerance,
-        in_band=_side(confirmation.mean_reward, target, tolerance) == 0,
+        in_band=_side(confirmation.mean_reward, target - tolerance, target + tolerance) == 0,
         gradient_steps=steps,
         teacher_reward=confirmation.mean_reward,
         teacher_reward_std_error=confirmation.std_error,
@@ -316,7 +317,7 @@ def train_offline_teacher(
         rule = {
             "eval_every": eval_every,
             "n_screen_episodes": n_screen_episodes,
-            "screen_margin": screen_margin,
+            "screen_window": screen_window,
             "patience": patience,
             "max_refinements": max_refinements,
             "refine_factor": refine_factor,
