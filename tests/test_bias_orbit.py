@@ -43,3 +43,22 @@ def test_orbit_average_matches_the_teacher_on_rotated_moves():
             for g in group.elements
         ]
         np.testing.assert_allclose(np.mean(turned_back, axis=0) - MOVES, teacher.orbit_averaged_bias(MOVES), atol=1e-12)
+
+
+def test_the_teacher_bias_presets_differ_only_in_the_frame_of_the_bias():
+    from sb3_symvd.experiments import get_experiment, get_preset
+    from sb3_symvd.teachers import make_teacher
+
+    world, orientation = (
+        get_preset(f"cpu_{mode}_bias").teacher_for("block_reaching") for mode in ("world", "orientation")
+    )
+    shared = ("kind", "noise_std", "epsilon")
+    assert {k: world.get(k) for k in shared} == {k: orientation.get(k) for k in shared}
+    assert (world["bias_mode"], orientation["bias_mode"]) == ("world", "orientation")
+    np.testing.assert_allclose(make_teacher(world).orbit_averaged_bias(MOVES), 0.0, atol=1e-12)
+    assert (
+        np.linalg.norm(make_teacher(orientation).orbit_averaged_bias(MOVES), axis=1).min() > 1.0
+    )  # b/2, clipped later
+    assert get_experiment("teacher_bias") == ("naive", "naive_equi", "symvd")
+    with pytest.raises(ValueError, match="no teacher for task 'block_pulling'"):
+        get_preset("cpu_world_bias").teacher_for("block_pulling")  # no silent fallback to the perfect planner

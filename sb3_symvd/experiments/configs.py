@@ -8,6 +8,7 @@ network width, buffer) so that the same experiment runs on a 2-core CPU (``cpu``
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -234,7 +235,47 @@ def _cpu_lightweight_preset() -> Preset:
     )
 
 
-PRESETS = {"paper": _paper_preset, "cpu": _cpu_preset, "cpu_lightweight": _cpu_lightweight_preset}
+def _noisy_biased_planner(bias: list[float], bias_scale: float, bias_mode: str) -> dict[str, Any]:
+    return {
+        "kind": "imperfect_planner",
+        "noise_std": 0.3,
+        "bias": bias,
+        "bias_scale": bias_scale,
+        "bias_mode": bias_mode,
+    }
+
+
+#: The two teachers of the controlled teacher-bias comparison (experiment ``teacher_bias``), per task: the planner with
+#: Gaussian action noise 0.3 (without it a world-frame bias's reward is a cliff) and a planar bias calibrated to ~0.4
+#: by ``results/seven_task_teacher_bias/calibrate.py`` (its JSON: 100 calibration and 100 fresh episodes), in the
+#: world frame (orbit average zero) or in the frame of the planner's move (orbit average b / 2).
+BIAS_TEACHERS: dict[str, dict[str, dict[str, Any]]] = {
+    "world": {"block_reaching": _noisy_biased_planner([1.0, 0.0], 0.6, "world")},  # 0.41, fresh 0.40
+    "orientation": {"block_reaching": _noisy_biased_planner([0.0, 1.0], 4.375, "orientation")},  # 0.40, fresh 0.49
+}
+
+
+def _teacher_bias_preset(mode: str) -> Preset:
+    """One arm of the teacher-bias comparison: the CPU preset with the ``mode`` teachers of :data:`BIAS_TEACHERS`
+    (no fallback teacher), 100 demonstration episodes, 1,500 env steps, an evaluation every 250."""
+    cpu = _cpu_preset()
+    return dataclasses.replace(
+        cpu,
+        total_timesteps=1500,
+        eval_freq=250,
+        algo_kwargs={**cpu.algo_kwargs, "n_demo_episodes": 100},
+        teacher=None,
+        teachers={task: dict(spec) for task, spec in BIAS_TEACHERS[mode].items()},
+    )
+
+
+PRESETS = {
+    "paper": _paper_preset,
+    "cpu": _cpu_preset,
+    "cpu_lightweight": _cpu_lightweight_preset,
+    "cpu_world_bias": functools.partial(_teacher_bias_preset, "world"),
+    "cpu_orientation_bias": functools.partial(_teacher_bias_preset, "orientation"),
+}
 
 
 def get_preset(name: str) -> Preset:
