@@ -267,8 +267,10 @@ def test_planner_succeeds_95_of_100(task_id):
 
 def test_planner_is_reactive(task_id):
     """The expert reads the current state only: it still succeeds when 30% of the executed actions are random
-    (teachers are queried on states the student's own actions led to)."""
-    env = _make(task_id, obs_size=16)
+    (teachers are queried on states the student's own actions led to). Within 100 steps: the random actions use up a
+    third of the steps and undo progress (at 50 steps block stacking succeeds in ~0.6 of such episodes, at 100 in
+    ~0.8; what is tested is recovery, not speed)."""
+    env = _make(task_id, obs_size=16, max_episode_steps=100)
     rng = np.random.default_rng(0)
     successes = 0
     for seed in range(10):
