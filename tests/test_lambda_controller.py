@@ -79,7 +79,9 @@ def test_exact_sequence_with_clipping_and_previous_average():
 
 
 def test_exact_dead_band_of_the_d_term():
-    ctrl = PDLambdaController(lambda_init=0.5, kp=0.1, kd=1.0, target_reward=1.0, ema_factor=0.5, kd_deadband=1.0)
+    ctrl = PDLambdaController(
+        lambda_init=0.5, lambda_max=1.0, kp=0.1, kd=1.0, target_reward=1.0, ema_factor=0.5, kd_deadband=1.0
+    )
     # reward -> (lambda, R_avg, var after); D = max(0, R_avg_prev - r - sqrt(var_prev)), var += 0.5 (drop^2 - var)
     script = [
         (1.0, 0.5, 1.0, 0.0),  # first measurement: no drop
@@ -181,7 +183,16 @@ def test_episode_windows_feed_the_controller():
 
 
 def test_eval_updates_follow_an_eval_callback_and_resume_after_load(tmp_path):
-    model = _model(lambda_update="eval", kp=0.1, kd=0.2, ema_factor=0.5, target_reward=0.9, lambda_init=0.2)
+    model = _model(
+        lambda_update="eval",
+        kp=0.1,
+        kd=0.2,
+        ema_factor=0.5,
+        target_reward=0.9,
+        lambda_init=0.2,
+        lambda_max=1.0,
+        kd_deadband=0.0,
+    )
     eval_env = make_vec_env(ToyReachGraspEnv, n_envs=1, seed=1)
     evaluation = EvalCallback(eval_env, eval_freq=10, n_eval_episodes=2, verbose=0, log_path=str(tmp_path))
     model.learn(40, callback=[evaluation])  # 40 steps with 2 envs = 20 calls -> 2 evaluations

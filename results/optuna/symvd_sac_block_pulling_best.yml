@@ -1,7 +1,7 @@
-# Best of study 'symvd_sac_block_pulling': trial 3, value 0.1, trials: 5 complete, 0 pruned, 0 failed, 1 running.
+# Best of study 'symvd_sac_block_pulling': trial 0, value 0.1, trials: 12 complete, 0 pruned, 0 failed.
 # Paste this entry into zoo_configs/<algo>.yml (it replaces the entry of the same env id).
 symvd/BlockPulling-v0:
-  ema_factor: 0.17189390169240326
-  kd: 3.1511983748567824
-  kp: 0.3918440564940646
-  lambda_max: 1.0002287496346898
+  ema_factor: 0.26546149150390186
+  kd: 3.114157810617098
+  kp: 0.5307680386359827
+  lambda_max: 2.205526752143288

@@ -57,11 +57,12 @@ LAMBDA_UPDATES = ("episode", "eval")
 #: dead band, ``kd_deadband`` and ``reward_var``).
 STATE_VERSION = 3
 #: Default controller settings (SymVDSAC, the zoo and the presets read them from here): the best paired trial of the
-#: Optuna study in results/optuna/ (summary.md, trial 3: kp 0.392, kd 3.15, lambda_max 1.0002, ema 0.172), rounded.
-DEFAULT_KP = 0.39
-DEFAULT_KD = 3.2
-DEFAULT_LAMBDA_MAX = 1.0
-DEFAULT_EMA_FACTOR = 0.17
+#: Optuna study in results/optuna/ (summary.md, trial 0: kp 0.531, kd 3.11, lambda_max 2.21, ema 0.266), rounded to
+#: two significant digits. The study ran with the dead band below; lambda_window was not searched.
+DEFAULT_KP = 0.53
+DEFAULT_KD = 3.1
+DEFAULT_LAMBDA_MAX = 2.2
+DEFAULT_EMA_FACTOR = 0.27
 #: Dead band of the D term, in running standard deviations of the measurements (module docstring).
 DEFAULT_KD_DEADBAND = 2.0
 #: Finished training episodes per measurement of ``update="episode"``.

@@ -24,6 +24,7 @@ from sb3_symvd.experiments.configs import CONFIGURATIONS, TASKS, Preset, get_pre
 from sb3_symvd.symvd_sac.lambda_controller import (
     DEFAULT_EMA_FACTOR,
     DEFAULT_KD,
+    DEFAULT_KD_DEADBAND,
     DEFAULT_KP,
     DEFAULT_LAMBDA_MAX,
     DEFAULT_LAMBDA_WINDOW,
@@ -41,6 +42,7 @@ PAPER_DISTILL_KWARGS: dict[str, Any] = {
     "kp": DEFAULT_KP,
     "kd": DEFAULT_KD,
     "ema_factor": DEFAULT_EMA_FACTOR,
+    "kd_deadband": DEFAULT_KD_DEADBAND,
     "lambda_window": DEFAULT_LAMBDA_WINDOW,
 }
 

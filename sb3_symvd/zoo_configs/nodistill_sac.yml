@@ -5,15 +5,16 @@ symvd/BlockInBowl-v0:
   batch_size: 64
   buffer_size: 100000
   distill: none
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -37,15 +38,16 @@ symvd/BlockPulling-v0:
   batch_size: 64
   buffer_size: 100000
   distill: none
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -73,15 +75,16 @@ symvd/BlockPushing-v0:
   batch_size: 64
   buffer_size: 100000
   distill: none
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -105,15 +108,16 @@ symvd/BlockReaching-v0:
   batch_size: 64
   buffer_size: 100000
   distill: none
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -141,15 +145,16 @@ symvd/BlockStacking-v0:
   batch_size: 64
   buffer_size: 100000
   distill: none
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -173,15 +178,16 @@ symvd/DrawerOpening-v0:
   batch_size: 64
   buffer_size: 100000
   distill: none
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -205,15 +211,16 @@ symvd/ObjectPicking-v0:
   batch_size: 64
   buffer_size: 100000
   distill: none
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {obs_size: 128}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001

@@ -5,15 +5,16 @@ symvd/BlockInBowl-v0:
   batch_size: 64
   buffer_size: 20000
   distill: symmetric
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -32,15 +33,16 @@ symvd/BlockPulling-v0:
   batch_size: 64
   buffer_size: 20000
   distill: symmetric
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -63,15 +65,16 @@ symvd/BlockPushing-v0:
   batch_size: 64
   buffer_size: 20000
   distill: symmetric
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -90,15 +93,16 @@ symvd/BlockReaching-v0:
   batch_size: 64
   buffer_size: 20000
   distill: symmetric
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -121,15 +125,16 @@ symvd/BlockStacking-v0:
   batch_size: 64
   buffer_size: 20000
   distill: symmetric
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -148,15 +153,16 @@ symvd/DrawerOpening-v0:
   batch_size: 64
   buffer_size: 20000
   distill: symmetric
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
@@ -175,15 +181,16 @@ symvd/ObjectPicking-v0:
   batch_size: 64
   buffer_size: 20000
   distill: symmetric
-  ema_factor: 0.17
+  ema_factor: 0.27
   ent_coef: auto_0.01
   env_kwargs: {max_episode_steps: 50, obs_size: 64}
   gamma: 0.99
   gradient_steps: 1
-  kd: 3.2
-  kp: 0.39
+  kd: 3.1
+  kd_deadband: 2.0
+  kp: 0.53
   lambda_init: 1.0
-  lambda_max: 1.0
+  lambda_max: 2.2
   lambda_schedule: pd
   lambda_window: 3
   learning_rate: 0.001
