@@ -1,13 +1,12 @@
 """``python -m sb3_symvd.demo``: the README's main job, a short real SymVD run that fits a 2-core CPU.
 
 Trains the SymVD student (``EquiCnnPolicy``, symmetric distillation, PD lambda) on block reaching with the CPU preset
-of :mod:`sb3_symvd.experiments.configs`, distilling an imperfect, symmetry-breaking planner teacher (average reward
-~0.6 on block reaching); prints every evaluation (reward, lambda) and writes the learning curve, with the teacher's
-measured reward as a dashed line and lambda in a panel underneath, to ``<out>/learning_curve.png``. lambda follows the
-PD controller's defaults: it stays at 1 while the student is below ``R_target = 1.05 * teacher`` and decays once the
-student's training episodes beat it. The same run is one cell of
-``python -m sb3_symvd.experiments run --configs symvd``.
-"""
+of :mod:`sb3_symvd.experiments.configs`, distilling an imperfect, symmetry-breaking planner teacher (its calibrated
+bias: average reward ~0.45 on block reaching); prints every evaluation (reward, lambda) and writes the learning curve,
+with the teacher's measured reward as a dashed line and lambda in a panel underneath, to ``<out>/learning_curve.png``.
+lambda follows the PD controller's defaults: from ``lambda_0 = 1`` it rises towards ``lambda_max`` while the
+student's training episodes are below ``R_target = 1.05 * teacher`` and decays towards 0 once they beat it. The same
+run is one cell of ``python -m sb3_symvd.experiments run --configs symvd``."""
 
 from __future__ import annotations
 
