@@ -251,7 +251,8 @@ def test_committed_teacher_is_confirmed_in_band_and_acts_on_the_cpu_preset_env(r
     record = teacher.metadata
     target = TEACHER_TARGETS.get(row["task"], DEFAULT_TEACHER_TARGET)
     assert record["target"] == target and record["n_final_episodes"] == 100
-    assert record["in_band"] and abs(record["teacher_reward"] - target) <= record["tolerance"] <= 0.05
+    assert record["tolerance"] <= 0.05 and record["in_band"]
+    assert abs(record["teacher_reward"] - target) <= record["tolerance"] + 1e-9  # 0.4 - 0.35 is 0.05000000000000004
     assert record["env_kwargs"] == TEACHER_ENV_KWARGS and float(row["confirmed_reward"]) == record["teacher_reward"]
     env = make_vec_env(gym.make, n_envs=2, seed=0, env_kwargs={"id": record["env_id"], **TEACHER_ENV_KWARGS})
     actions = teacher.act(env, env.reset())
