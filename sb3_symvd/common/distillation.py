@@ -68,12 +68,19 @@ class DistilledSAC(SAC):
 
         logs: dict[str, list[float]] = {k: [] for k in ("ent_coef", "ent_coef_loss", "sac", "dist", "actor", "critic")}
         term = self._distillation_term()
+        critic_trains_encoder = getattr(self.policy, "critic_trains_encoder", False)
         for gradient_step in range(gradient_steps):
             replay_data = self._sample_batch(batch_size)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             if self.use_sde:
                 self.actor.reset_noise()
 
+            # The pass that trains a shared encoder goes first and the other reuses its features of the batch (one
+            # encoder pass instead of two): the actor's in SB3's sharing, the critic's with a critic-trained encoder.
+            # The critic draws no random numbers, so its place in the step changes no value.
+            current_q_values = None
+            if critic_trains_encoder:
+                current_q_values = self.critic(replay_data.observations, replay_data.actions)
             mean_actions, log_std, dist_kwargs = self.actor.get_action_dist_params(replay_data.observations)
             actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean_actions, log_std, **dist_kwargs)
             log_prob = log_prob.reshape(-1, 1)
@@ -87,7 +94,8 @@ class DistilledSAC(SAC):
                 next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
                 target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
 
-            current_q_values = self.critic(replay_data.observations, replay_data.actions)
+            if current_q_values is None:
+                current_q_values = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
             assert isinstance(critic_loss, th.Tensor)
             logs["critic"].append(critic_loss.item())

@@ -23,7 +23,7 @@ The encoders (``encoder="reference"`` or ``"strided"``, both exact on the pixel 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import torch as th
 from gymnasium import spaces
@@ -59,6 +59,7 @@ from sb3_symvd.symmetry import BULLETARM_LAYOUT, C4, ActionLayout, SymmetryGroup
 # The encoders lived here before common/torch_layers.py; these names stay importable from this module.
 __all__ = [
     "CPU_PRESET_POLICY_KWARGS",
+    "CRITIC_TRAINED_ENCODER",
     "ENCODERS",
     "POLICY_ALIASES",
     "CnnPolicy",
@@ -78,6 +79,9 @@ CPU_PRESET_POLICY_KWARGS: dict[str, dict[str, Any]] = {
     "fast": dict(n_hidden=32, encoder="strided"),
 }
 
+
+#: ``share_features_extractor`` value for one encoder trained by the critic loss (DrQ / SAC-AE).
+CRITIC_TRAINED_ENCODER = "critic"
 
 #: The smallest image side SB3's NatureCNN accepts (8x8/4, 4x4/2, 3x3/1 convolutions).
 NATURE_CNN_MIN_SIDE = 36
@@ -248,6 +252,7 @@ class EquiActor(Actor):
 
     ``net_arch`` lists the widths (regular fields) of hidden 1x1 layers between the encoder and the heads. With
     ``use_sde=True`` the exploration is gSDE on the regular features with a :class:`TiedSdeLogStd`.
+    ``detach_features=True``: the encoder runs without gradient for the actor (an encoder the critic trains).
     """
 
     def __init__(
@@ -261,8 +266,10 @@ class EquiActor(Actor):
         use_sde: bool = False,
         layout: ActionLayout = BULLETARM_LAYOUT,
         group: str = "C4",
+        detach_features: bool = False,
         **kwargs: Any,
     ):
+        self.detach_features = detach_features
         # SB3 builds its unstructured heads (use_sde=False); they are replaced by the equivariant ones below.
         super().__init__(observation_space, action_space, [], features_extractor, features_dim, activation_fn, **kwargs)
         self.net_arch, self.layout, self.use_sde = net_arch, layout, use_sde
@@ -291,10 +298,16 @@ class EquiActor(Actor):
         return self.sde_log_std() if self.use_sde else self._modules["log_std"]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        return {**super()._get_constructor_parameters(), "layout": self.layout, "group": self.group.name}
+        return {
+            **super()._get_constructor_parameters(),
+            "layout": self.layout,
+            "group": self.group.name,
+            "detach_features": self.detach_features,
+        }
 
     def extract_features(self, obs: th.Tensor, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
-        return extract_features_reusing_last(self, obs, features_extractor)
+        with th.set_grad_enabled(th.is_grad_enabled() and not self.detach_features):
+            return extract_features_reusing_last(self, obs, features_extractor)
 
 
 class InvariantQHead(nn.Module):
@@ -385,8 +398,12 @@ class EquiCnnPolicy(SACPolicy):
     :param features_extractor_class: :class:`EquiCnnExtractor` (images) / :class:`EquiCombinedExtractor` (``Dict``)
         or a subclass; ``features_extractor_kwargs`` go to it (they win over ``n_hidden`` / ``encoder`` /
         ``channels_last``; ``image_key`` picks the image of a ``Dict``).
-    Other arguments are those of :class:`stable_baselines3.sac.policies.SACPolicy`
-    (``share_features_extractor=True`` trains the shared encoder with the actor loss only, as in SB3).
+    :param share_features_extractor: ``False`` (default): separate actor and critic encoders; ``True``: one encoder,
+        trained by the actor loss only (SB3's meaning); ``"critic"``: one encoder trained by the critic loss only, the
+        actor reading its features without gradient (DrQ / SAC-AE). The value names the loss that trains the shared
+        encoder, so it is a third value of SB3's own keyword rather than a second keyword that only means something
+        next to ``True``. In every case the target critic keeps its own polyak-averaged copy of the encoder.
+    Other arguments are those of :class:`stable_baselines3.sac.policies.SACPolicy`.
     """
 
     def __init__(
@@ -403,8 +420,14 @@ class EquiCnnPolicy(SACPolicy):
         features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         features_extractor_kwargs: dict[str, Any] | None = None,
         group: str | SymmetryGroup = "C4",
+        share_features_extractor: bool | Literal["critic"] = False,
         **kwargs: Any,
     ):
+        if share_features_extractor not in (False, True, CRITIC_TRAINED_ENCODER):
+            raise ValueError(
+                f"share_features_extractor must be False, True (trained by the actor loss, SB3) or "
+                f"{CRITIC_TRAINED_ENCODER!r} (trained by the critic loss), got {share_features_extractor!r}"
+            )
         self.symmetry_group = network_group(group, action_layout)
         extractor_kwargs = dict(features_extractor_kwargs or {})
         extractor_group = network_group(extractor_kwargs.setdefault("group", self.symmetry_group.name)).name
@@ -444,15 +467,45 @@ class EquiCnnPolicy(SACPolicy):
             net_arch=dict(pi=[], qf=[fields]) if net_arch is None else net_arch,
             features_extractor_class=features_extractor_class,
             features_extractor_kwargs=extractor_kwargs,
+            share_features_extractor=share_features_extractor,
             **kwargs,
         )
 
+    @property
+    def critic_trains_encoder(self) -> bool:
+        """Whether the one shared encoder is trained by the critic loss (``share_features_extractor="critic"``)."""
+        return self.share_features_extractor == CRITIC_TRAINED_ENCODER
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        """SB3's ``SACPolicy._build``; with a critic-trained encoder the optimizers swap roles: the critic's holds the
+        shared encoder, the actor's everything of the actor but the encoder."""
+        if not self.critic_trains_encoder:
+            super()._build(lr_schedule)
+            return
+        self.actor = self.make_actor()
+        actor_parameters = [p for name, p in self.actor.named_parameters() if not name.startswith("features_extractor")]
+        self.actor.optimizer = self.optimizer_class(actor_parameters, lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.critic = self.make_critic(features_extractor=self.actor.features_extractor)
+        self.critic_target = self.make_critic(features_extractor=None)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic.optimizer = self.optimizer_class(
+            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+        self.critic_target.set_training_mode(False)
+
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> EquiActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        return EquiActor(**actor_kwargs, layout=self.action_layout, group=self.symmetry_group.name).to(self.device)
+        return EquiActor(
+            **actor_kwargs,
+            layout=self.action_layout,
+            group=self.symmetry_group.name,
+            detach_features=self.critic_trains_encoder,
+        ).to(self.device)
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> EquiCritic:
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        # SB3's critic reads a shared encoder without gradient; a critic-trained one needs it.
+        critic_kwargs["share_features_extractor"] = self.share_features_extractor is True
         return EquiCritic(**critic_kwargs, layout=self.action_layout, group=self.symmetry_group.name).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
