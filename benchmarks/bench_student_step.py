@@ -15,8 +15,9 @@ cores), and reports student steps per second of wall time for the whole machine.
     python benchmarks/bench_student_step.py --levers symvdsac-fast-64    # each fast path against its alternative
 
 Variants: ``symvdsac-fast-<side>`` (``CPU_PRESET_POLICY_KWARGS["fast"]``, planner teacher, symmetric distillation),
-``symvdsac-fast-shared-<side>`` (the same with ``share_features_extractor=True``), ``sb3-cnn-<side>`` (SB3 ``SAC``,
-``CnnPolicy``, float images, ``normalize_images=False``; no teacher).
+``symvdsac-fast-shared-<side>`` (the same with ``share_features_extractor=True``: one encoder trained by the actor
+loss), ``symvdsac-fast-critic-<side>`` (``share_features_extractor="critic"``: one encoder trained by the critic
+loss), ``sb3-cnn-<side>`` (SB3 ``SAC``, ``CnnPolicy``, float images, ``normalize_images=False``; no teacher).
 """
 
 from __future__ import annotations
@@ -49,6 +50,12 @@ from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, EquiCnnExtrac
 TASK = "symvd/BlockPulling-v0"
 BATCH = 64
 LEARNING_STARTS = BATCH  # student steps of collection before the first update (both algorithms)
+#: The SymVDSAC variants and their ``share_features_extractor``.
+SHARING: dict[str, bool | str] = {
+    "symvdsac-fast": False,
+    "symvdsac-fast-shared": True,
+    "symvdsac-fast-critic": "critic",
+}
 RESULTS = Path(__file__).resolve().parent.parent / "results" / "bench"
 
 
@@ -65,15 +72,13 @@ def make_model(name: str, seed: int = 0) -> BaseAlgorithm:
     common = dict(batch_size=BATCH, buffer_size=10_000, learning_starts=LEARNING_STARTS, seed=seed, device="cpu")
     if algo == "sb3-cnn":
         model: BaseAlgorithm = SAC("CnnPolicy", env, policy_kwargs=dict(normalize_images=False), **common)
-    elif algo in ("symvdsac-fast", "symvdsac-fast-shared"):
-        policy_kwargs = dict(CPU_PRESET_POLICY_KWARGS["fast"])
-        if algo.endswith("shared"):
-            policy_kwargs["share_features_extractor"] = True
+    elif algo in SHARING:
+        policy_kwargs = dict(CPU_PRESET_POLICY_KWARGS["fast"], share_features_extractor=SHARING[algo])
         model = SymVDSAC(
             "EquiCnnPolicy", env, teacher="planner", n_demo_episodes=2, policy_kwargs=policy_kwargs, **common
         )
     else:
-        raise ValueError(f"unknown variant {name!r}: expected sb3-cnn-, symvdsac-fast- or symvdsac-fast-shared-<side>")
+        raise ValueError(f"unknown variant {name!r}: expected sb3-cnn-<side> or one of {sorted(SHARING)} + -<side>")
     model.set_logger(Logger(None, []))
     model.learn(LEARNING_STARTS + 4)  # fill the buffer, then a few updates (first-call allocations)
     _time_updates(model)
