@@ -91,7 +91,8 @@ def test_a_non_terminal_sweep_prints_the_estimate_progress_lines_and_heartbeats(
     lines: list[str] = []
     report = sweep([spec], backend="serial", log=lines.append, display="plain", heartbeat_s=0.2)
     assert report.completed == [spec.name]
-    assert lines[0].startswith("estimate: 1 run(s), 40 env steps") and "prior from results/cpu_reaching_1500" in lines[0]
+    assert lines[0].startswith("estimate: 1 run(s), 40 env steps")
+    assert "prior from results/cpu_reaching_1500" in lines[0]
     done = next(line for line in lines if line.startswith(f"  done   {spec.name}"))
     assert done.endswith("[1/1 done, 0 running, 0 failed, 0 queued; ETA 0 s]")
     heartbeats = [line for line in lines if line.startswith("[sweep] 0/1 done, 1 running")]
