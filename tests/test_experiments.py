@@ -17,6 +17,7 @@ from sb3_symvd.experiments.cli import main, parse_overrides
 from sb3_symvd.experiments.configs import TASKS
 from sb3_symvd.experiments.plotting import curve_summary, load_results, plot_curves, results_table, task_order
 from sb3_symvd.experiments.stats import aggregate, iqm, mean_se_text, standard_error, stratified_bootstrap_ci
+from sb3_symvd.symvd_sac.lambda_controller import DEFAULT_LAMBDA_MAX
 
 TOY = "toy_env:ToyReachGraspEnv"
 
@@ -79,7 +80,7 @@ def test_sweep_in_worker_processes_reports_retries_and_resumes(tmp_path):
     assert set(frame["task"]) == {TOY, "test_experiments:DiesOnceEnv"}  # the failed run contributes no rows
     steps = sorted(frame[frame.task == TOY]["step"])
     assert steps == [0, 20, 40] and frame["eval_reward"].between(0, 1).all()
-    assert frame["lambda"].between(0, 1).all() and frame["teacher_reward"].between(0, 1).all()
+    assert frame["lambda"].between(0, DEFAULT_LAMBDA_MAX).all() and frame["teacher_reward"].between(0, 1).all()
     assert (frame.groupby("task")["wall_clock"].diff().dropna() >= 0).all()
     assert any((good[0].path / "tb").rglob("events.out.tfevents.*"))
 
