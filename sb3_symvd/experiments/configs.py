@@ -223,15 +223,22 @@ def _cpu_lightweight_preset() -> Preset:
     """The seven-task experiment with the paper's lightweight teachers: the CPU preset with each task's learned
     teacher (``results/teachers``; no fallback teacher), the paper's 100 demonstration episodes, the per-task
     budgets of :data:`SEVEN_TASK_TIMESTEPS` and an evaluation every 250 env steps over 10 episodes."""
+    teachers = {task: learned_teacher(task) for task in TASKS}
+    return _cpu_with_task_teachers(teachers, 3000, task_timesteps=dict(SEVEN_TASK_TIMESTEPS))
+
+
+def _cpu_with_task_teachers(teachers: dict[str, Any], total_timesteps: int, **changes: Any) -> Preset:
+    """The CPU preset with one teacher per task (``teacher=None``: no fallback for other tasks), the paper's 100
+    demonstration episodes, ``total_timesteps`` env steps and an evaluation every 250."""
     cpu = _cpu_preset()
     return dataclasses.replace(
         cpu,
-        total_timesteps=3000,
+        total_timesteps=total_timesteps,
         eval_freq=250,
         algo_kwargs={**cpu.algo_kwargs, "n_demo_episodes": 100},
         teacher=None,
-        teachers={task: learned_teacher(task) for task in TASKS},
-        task_timesteps=dict(SEVEN_TASK_TIMESTEPS),
+        teachers=teachers,
+        **changes,
     )
 
 
@@ -258,15 +265,7 @@ BIAS_TEACHERS: dict[str, dict[str, dict[str, Any]]] = {
 def _teacher_bias_preset(mode: str) -> Preset:
     """One arm of the teacher-bias comparison: the CPU preset with the ``mode`` teachers of :data:`BIAS_TEACHERS`
     (no fallback teacher), 100 demonstration episodes, 1,500 env steps, an evaluation every 250."""
-    cpu = _cpu_preset()
-    return dataclasses.replace(
-        cpu,
-        total_timesteps=1500,
-        eval_freq=250,
-        algo_kwargs={**cpu.algo_kwargs, "n_demo_episodes": 100},
-        teacher=None,
-        teachers={task: dict(spec) for task, spec in BIAS_TEACHERS[mode].items()},
-    )
+    return _cpu_with_task_teachers({task: dict(spec) for task, spec in BIAS_TEACHERS[mode].items()}, 1500)
 
 
 PRESETS = {
