@@ -4,9 +4,9 @@ The sweeps (CPU preset, 300 env steps, 25 demonstrations; the D4 student at n_hi
 C4 student's 32 fields)::
 
     python -m sb3_symvd.experiments run --experiment distillation --configs symvd --tasks block_reaching \\
-        --seeds 6 --workers 1 --out results/groups/c4
+        --seeds 5 --workers 1 --out results/groups/c4
     python -m sb3_symvd.experiments run --experiment distillation --configs symvd --tasks block_reaching \\
-        --seeds 6 --workers 1 --set equi_policy_kwargs.group=D4 equi_policy_kwargs.n_hidden=16 --out results/groups/d4
+        --seeds 5 --workers 1 --set equi_policy_kwargs.group=D4 equi_policy_kwargs.n_hidden=16 --out results/groups/d4
     python results/groups/d4_vs_c4.py
 """
 
