@@ -7,7 +7,7 @@
 #   nohup results/seven_task/run_all.sh > /tmp/seven_task.log 2>&1 &      (from the repository root)
 set -u
 cd "$(git rev-parse --show-toplevel)"
-TASKS=(block_reaching block_pushing block_pulling object_picking drawer_opening block_in_bowl block_stacking)
+TASKS=(block_reaching block_pulling block_pushing object_picking drawer_opening block_in_bowl block_stacking)
 SEEDS=${SEEDS:-3}
 finished=()
 for task in "${TASKS[@]}"; do
