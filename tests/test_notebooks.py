@@ -54,13 +54,20 @@ def test_quickstart_describes_the_teacher_it_uses():
 
 
 def test_results_notebook_draws_the_figures(tmp_path, monkeypatch):
-    small_results().to_csv(tmp_path / "distillation.csv", index=False)
-    notebook = execute(
-        "results.ipynb", {"SYMVD_NB_RESULTS_DIR": str(tmp_path), "SYMVD_NB_EXPERIMENTS": "distillation"}, monkeypatch
-    )
+    csv = tmp_path / "seven_task" / "distillation.csv"
+    csv.parent.mkdir()
+    small_results().to_csv(csv, index=False)
+    figures = tmp_path / "figures"
+    settings = {
+        "SYMVD_NB_RESULTS": f"{csv} {tmp_path / 'missing' / 'orbit.csv'}",
+        "SYMVD_NB_GENERALISATION": str(tmp_path / "missing"),
+        "SYMVD_NB_FIGURES": str(figures),
+    }
+    notebook = execute("results.ipynb", settings, monkeypatch)
     assert "SymVD (ours)" in outputs(notebook)
-    assert (tmp_path / "notebook_figures" / "distillation.png").is_file()
-    assert (tmp_path / "notebook_figures" / "distillation_aggregate.png").is_file()
+    assert "orbit.csv not found" in outputs(notebook)
+    assert (figures / "seven_task_distillation.png").is_file()
+    assert (figures / "seven_task_distillation_aggregate.png").is_file()
     images = [o for c in notebook.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
     assert len(images) == 2
 
