@@ -23,7 +23,8 @@ class Configuration:
 
     :param label: the name used in the paper's legends.
     :param policy: SB3 policy alias (``"CnnPolicy"`` or ``"EquiCnnPolicy"``).
-    :param distill: ``"none"``, ``"naive"`` (all action dims) or ``"symmetric"`` (invariant dims only).
+    :param distill: ``"none"``, ``"naive"`` (all action dims), ``"symmetric"`` (invariant dims only) or ``"orbit"``
+        (all action dims of the teacher's orbit average).
     :param lambda_schedule: ``"pd"`` (adaptive, eq. adaptive) or ``"constant"`` (lambda = lambda_init).
     """
 
@@ -46,6 +47,7 @@ CONFIGURATIONS: dict[str, Configuration] = {
     "symvd": Configuration("SymVD (ours)", "EquiCnnPolicy", "symmetric", "pd"),
     "naive_equi": Configuration("NaiveDistill+Equi", "EquiCnnPolicy", "naive", "pd"),
     "naive_constant": Configuration("NaiveDistill+NonEqui, constant lambda=1", "CnnPolicy", "naive", "constant"),
+    "orbit": Configuration("OrbitDistill+Equi", "EquiCnnPolicy", "orbit", "pd"),
 }
 
 #: One figure of the paper each: which configurations it compares.
@@ -56,6 +58,9 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     # an orientation-biased planner (presets cpu_world_bias and cpu), to see when the mask matters and when the
     # architecture does
     "teacher_bias": ("naive", "naive_equi", "symvd"),
+    # issue 15 (not in the paper): the three losses into the same equivariant student, with the learned teachers
+    # (preset cpu_lightweight) and with them biased in the world frame (cpu_lightweight_world_bias)
+    "orbit": ("orbit", "symvd", "naive_equi"),
 }
 
 #: Task name -> Gymnasium id, paper teacher reward (Appendix table): views of ``sb3_symvd.envs.TASK_TABLE``.
@@ -268,10 +273,27 @@ def _teacher_bias_preset(mode: str) -> Preset:
     return _cpu_with_task_teachers({task: dict(spec) for task, spec in BIAS_TEACHERS[mode].items()}, 1500)
 
 
+#: The constant world-frame planar drift ``(b_x, b_y)`` of the orbit experiment's biased teachers (action units).
+LIGHTWEIGHT_WORLD_BIAS: tuple[float, float] = (0.5, 0.0)
+
+
+def _cpu_lightweight_world_bias_preset() -> Preset:
+    """The seven-task preset with each learned teacher drifting by :data:`LIGHTWEIGHT_WORLD_BIAS` in the world frame
+    (``WorldBiasTeacher``): still a teacher of the student's observation, so ``distill="orbit"`` can average it, and
+    the average drops the drift exactly wherever the action box does not clip it."""
+    lightweight = _cpu_lightweight_preset()
+    teachers = {
+        task: {"kind": "world_bias", "teacher": spec, "bias": list(LIGHTWEIGHT_WORLD_BIAS)}
+        for task, spec in lightweight.teachers.items()
+    }
+    return dataclasses.replace(lightweight, teachers=teachers)
+
+
 PRESETS = {
     "paper": _paper_preset,
     "cpu": _cpu_preset,
     "cpu_lightweight": _cpu_lightweight_preset,
+    "cpu_lightweight_world_bias": _cpu_lightweight_world_bias_preset,
     "cpu_world_bias": functools.partial(_teacher_bias_preset, "world"),
     "cpu_orientation_bias": functools.partial(_teacher_bias_preset, "orientation"),
 }
