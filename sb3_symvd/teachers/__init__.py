@@ -7,6 +7,7 @@ from sb3_symvd.teachers.policy import PolicyTeacher
 from sb3_symvd.teachers.registry import TEACHER_KINDS, make_teacher, parse_teacher_spec
 from sb3_symvd.teachers.vla import ActServer, OpenVLAInProcess, VLAClient, VLATeacher
 from sb3_symvd.teachers.vla_mapping import VLAActionMapping
+from sb3_symvd.teachers.world_bias import WorldBiasTeacher
 
 __all__ = [
     "TEACHER_KINDS",
@@ -19,6 +20,7 @@ __all__ = [
     "VLAActionMapping",
     "VLAClient",
     "VLATeacher",
+    "WorldBiasTeacher",
     "calibrate",
     "evaluate_teacher",
     "make_seeded_vec_env",

@@ -6,6 +6,7 @@ Specs (``kind`` plus that kind's keyword arguments)::
     {"kind": "imperfect_planner", "epsilon": 0.3, "noise_std": 0.0, "bias": [0.5, 0.0],
      "bias_mode": "world", "seed": 0}                           # ImperfectTeacher over the planner
     {"kind": "policy", "path": "teacher.zip", "algo": "sac"}    # PolicyTeacher (algo optional)
+    {"kind": "world_bias", "teacher": {...any spec...}, "bias": [0.5, 0.0]}   # WorldBiasTeacher over that teacher
     {"kind": "vla_http", "url": "http://127.0.0.1:8000", "unnorm_key": None, "chunk_size": 4,
      "timeout": 10.0, "retries": 2, "mapping": {...VLAActionMapping fields...}}
     {"kind": "vla_local", "model_path": "/weights/openvla-7b", "device": "cuda:0", "chunk_size": 1}
@@ -25,6 +26,7 @@ from sb3_symvd.teachers.imperfect import ImperfectTeacher
 from sb3_symvd.teachers.policy import PolicyTeacher
 from sb3_symvd.teachers.vla import OpenVLAInProcess, VLAClient, VLATeacher
 from sb3_symvd.teachers.vla_mapping import VLAActionMapping
+from sb3_symvd.teachers.world_bias import WorldBiasTeacher
 
 
 def _policy(path: str, algo: str | None = None, deterministic: bool = True, device: str = "auto") -> Teacher:
@@ -73,6 +75,16 @@ def _vla_local(
     )
 
 
+def _world_bias(
+    teacher: Teacher | str | Mapping[str, Any],
+    bias: list[float],
+    layout: Mapping[str, Any] | None = None,
+    low: float = -1.0,
+    high: float = 1.0,
+) -> Teacher:
+    return WorldBiasTeacher(make_teacher(teacher), bias, layout=layout, low=low, high=high)
+
+
 #: kind -> builder taking the spec's keyword arguments.
 TEACHER_KINDS: dict[str, Callable[..., Teacher]] = {
     "planner": PlannerTeacher,
@@ -80,6 +92,7 @@ TEACHER_KINDS: dict[str, Callable[..., Teacher]] = {
     "policy": _policy,
     "vla_http": _vla_http,
     "vla_local": _vla_local,
+    "world_bias": _world_bias,
 }
 
 
