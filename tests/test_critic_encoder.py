@@ -9,7 +9,7 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 from test_equi_policy import DotImageEnv, assert_equivariant, make_model, random_obs
-from test_symvd_sac import EQUI, _env, _fill
+from test_symvd_sac import EQUI, _env, _fill, assert_updates_match_sac
 
 from sb3_symvd import SymVDSAC
 from sb3_symvd.symvd_sac.policies import CRITIC_TRAINED_ENCODER, EquiCnnPolicy
@@ -67,15 +67,7 @@ def test_the_update_reusing_the_critic_features_is_sb3_sacs():
     result is SB3 SAC's update of the same policy, bit for bit."""
     ours = SymVDSAC("EquiCnnPolicy", _env(), distill="none", policy_kwargs=CRITIC_TRAINED, batch_size=16, seed=3)
     sac = SAC(EquiCnnPolicy, _env(), policy_kwargs=CRITIC_TRAINED, batch_size=16, seed=3)
-    for model in (ours, sac):
-        model.set_logger(configure(None, [""]))
-    _fill([ours.replay_buffer, sac.replay_buffer])
-    for model in (ours, sac):
-        np.random.seed(0)
-        th.manual_seed(0)
-        model.train(gradient_steps=3, batch_size=16)
-    for (name, a), b in zip(ours.policy.state_dict().items(), sac.policy.state_dict().values()):
-        th.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+    assert_updates_match_sac(ours, sac, gradient_steps=3)
 
 
 def test_a_bad_value_names_the_choices():

@@ -102,18 +102,24 @@ def _fill(buffers, n=64, seed=0):
             buf.add(*args, **({"teacher_action": labels} if isinstance(buf, TeacherReplayBuffer) else {}))
 
 
-def test_without_distillation_the_update_is_sb3_sac():
-    ours = SymVDSAC("MlpPolicy", _env(), teacher=BiasedTeacher(), distill="none", policy_kwargs=MLP, seed=3)
-    sac = SAC("MlpPolicy", _env(), policy_kwargs=MLP, batch_size=16, seed=3)
-    ours.set_logger(configure(None, [""]))
-    sac.set_logger(configure(None, [""]))
+def assert_updates_match_sac(ours: SymVDSAC, sac: SAC, gradient_steps: int) -> None:
+    """Fill both buffers with the same transitions, train both from the same RNG state, and require bit-identical
+    policies (every parameter and buffer of the state dict)."""
+    for model in (ours, sac):
+        model.set_logger(configure(None, [""]))
     _fill([ours.replay_buffer, sac.replay_buffer])
     for model in (ours, sac):
         np.random.seed(0)
         th.manual_seed(0)
-        model.train(gradient_steps=5, batch_size=16)
+        model.train(gradient_steps=gradient_steps, batch_size=16)
     for (name, a), b in zip(ours.policy.state_dict().items(), sac.policy.state_dict().values()):
-        th.testing.assert_close(a, b, msg=name)
+        th.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+
+
+def test_without_distillation_the_update_is_sb3_sac():
+    ours = SymVDSAC("MlpPolicy", _env(), teacher=BiasedTeacher(), distill="none", policy_kwargs=MLP, seed=3)
+    sac = SAC("MlpPolicy", _env(), policy_kwargs=MLP, batch_size=16, seed=3)
+    assert_updates_match_sac(ours, sac, gradient_steps=5)
 
 
 def test_without_a_teacher_on_a_foreign_env_learn_is_sb3_sac(caplog):
