@@ -27,6 +27,8 @@ def check_teachers(preset: Preset, tasks: list[str]) -> None:
     trains a missing learned teacher)."""
     for task in tasks:
         spec = preset.teacher_for(task)
+        while isinstance(spec.get("teacher"), dict):  # a wrapper's spec (world_bias): its base's checkpoint
+            spec = spec["teacher"]
         path = spec.get("path") if spec.get("kind") == "policy" else None
         if path is not None and not Path(path).is_file():
             hint = (

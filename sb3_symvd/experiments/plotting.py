@@ -26,6 +26,7 @@ from sb3_symvd.experiments.stats import aggregate, mean_se_text, standard_error 
 REQUIRED = ("config", "task", "seed", "step", "eval_reward")
 COLORS = {"sac": "tab:gray", "naive": "tab:blue", "symvd": "tab:red", "naive_equi": "tab:green"}
 COLORS["naive_constant"] = "tab:purple"
+COLORS["orbit"] = "tab:orange"
 #: Task panels per row of :func:`plot_curves`: seven tasks make two rows of four, the legend in the eighth cell.
 PANELS_PER_ROW = 4
 

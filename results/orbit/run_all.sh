@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# The orbit experiment (issue 15): orbit vs symmetric vs naive distillation into the same equivariant student
+# (experiment `orbit`), block reaching, 3 seeds, one run at a time, seed by seed:
+#   world_bias/   preset cpu_lightweight_world_bias: the learned teacher + a constant world-frame drift, all three arms
+#   lightweight/  preset cpu_lightweight: the orbit arm only; symvd and naive_equi are the seven-task sweep's runs,
+#                 imported by collect.py (identical specs), never re-run here
+# Resumable (finished runs are skipped); after each seed the CSVs, figures and tables are collected and committed.
+#
+#   nohup results/orbit/run_all.sh > /tmp/orbit.log 2>&1 &      (from the repository root)
+set -u
+cd "$(git rev-parse --show-toplevel)"
+TASKS=${TASKS:-block_reaching}
+run() {  # preset, out, extra arguments
+  OMP_NUM_THREADS=1 python -m sb3_symvd.experiments run --experiment orbit --preset "$1" --tasks $TASKS \
+    --first-seed "$seed" --seeds 1 --workers 1 --display plain --out "results/orbit/$2" "${@:3}" || exit $?
+}
+for seed in 0 1 2; do
+  run cpu_lightweight_world_bias world_bias
+  run cpu_lightweight lightweight --configs orbit
+  python results/orbit/collect.py --tasks $TASKS --seeds 3 || exit $?
+  files=$(git ls-files --others --modified --exclude-standard results/orbit | grep -E '\.(csv|md|png)$')
+  for attempt in 1 2 3 4 5; do
+    git add $files && git commit -m "results/orbit: seed $seed of $TASKS finished (cumulative CSVs)" -- $files && break
+    sleep 10  # another helper's commit holds the index lock
+  done
+done
