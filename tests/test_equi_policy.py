@@ -221,6 +221,20 @@ def test_eval_cache_follows_training_steps():
     assert np.allclose(after, fresh.predict(obs, deterministic=True)[0], atol=1e-6)
 
 
+@pytest.mark.parametrize("use_sde", [False, True])
+def test_deterministic_action_is_sb3s_bit_for_bit(use_sde):
+    """The deterministic forward (eval ``predict``) skips the log-std head and the distribution; its action is the
+    mode SB3's ``Actor.forward`` returns, bit for bit, with and without gSDE and clipped means."""
+    from stable_baselines3.sac.policies import Actor
+
+    env = DotImageEnv()
+    kwargs = dict(use_sde=True, clip_mean=0.5) if use_sde else {}
+    policy = EquiCnnPolicy(env.observation_space, env.action_space, lambda _: 1e-3, **TINY, **kwargs)
+    obs = random_obs()
+    with th.no_grad():
+        assert th.equal(policy.actor(obs, deterministic=True), Actor.forward(policy.actor, obs, deterministic=True))
+
+
 def test_shared_features_extractor_learns_and_stays_equivariant():
     model = make_model(share_features_extractor=True)
     assert model.policy.critic.features_extractor is model.policy.actor.features_extractor

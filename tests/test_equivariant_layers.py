@@ -217,3 +217,20 @@ def test_a_shared_encoder_runs_once_for_the_actor_and_the_critic_and_stays_exact
     obs.mul_(0.5)
     policy.critic(obs, actions)
     assert len(calls) == 4
+
+
+def test_separate_encoders_keep_no_feature_memo():
+    """The feature memo (a parameter snapshot per pass with gradient) is for a shared encoder only: separate actor,
+    critic and target encoders, where it would never hit, do not keep one."""
+    from gymnasium import spaces
+
+    from sb3_symvd.symvd_sac.policies import EquiCnnPolicy
+
+    obs_space, act_space = spaces.Box(0.0, 1.0, (2, 16, 16)), spaces.Box(-1.0, 1.0, (5,))
+    policy = EquiCnnPolicy(obs_space, act_space, lambda _: 1e-3, n_hidden=4)
+    obs, actions = th.rand(3, 2, 16, 16), th.rand(3, 5) * 2 - 1
+    policy.actor.get_action_dist_params(obs)
+    policy.critic(obs, actions)
+    policy.critic_target(obs, actions)
+    for model in (policy.actor, policy.critic, policy.critic_target):
+        assert "_last_features" not in model.features_extractor.__dict__

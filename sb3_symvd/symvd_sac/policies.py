@@ -209,8 +209,10 @@ def extract_features_reusing_last(
     """SB3's ``extract_features``, reusing the extractor's last output when it is asked again, without gradient, for
     the same observation tensor (unchanged since) and no parameter of the extractor changed value.
 
-    With ``share_features_extractor=True`` this is SAC's critic passes on the actor's features of the same batch:
-    one encoder pass instead of three, bit-identical (the same function of the same values).
+    For an encoder shared by the actor and the critic (``share_features_extractor=True`` or ``"critic"``) this is
+    one model's pass on the other's features of the same batch: one encoder pass instead of two or three,
+    bit-identical (the same function of the same values). A pass with gradient snapshots the extractor's
+    parameters, so separate encoders (where it would never hit) do not use it (``reuse_features=False``).
     """
     memo = features_extractor.__dict__.get("_last_features")
     if not th.is_grad_enabled():
@@ -253,6 +255,8 @@ class EquiActor(Actor):
     ``net_arch`` lists the widths (regular fields) of hidden 1x1 layers between the encoder and the heads. With
     ``use_sde=True`` the exploration is gSDE on the regular features with a :class:`TiedSdeLogStd`.
     ``detach_features=True``: the encoder runs without gradient for the actor (an encoder the critic trains).
+    ``reuse_features=True``: the encoder is shared with the critic, whose features of the same batch the actor
+    reuses (:func:`extract_features_reusing_last`).
     """
 
     def __init__(
@@ -267,9 +271,10 @@ class EquiActor(Actor):
         layout: ActionLayout = BULLETARM_LAYOUT,
         group: str = "C4",
         detach_features: bool = False,
+        reuse_features: bool = False,
         **kwargs: Any,
     ):
-        self.detach_features = detach_features
+        self.detach_features, self.reuse_features = detach_features, reuse_features
         # SB3 builds its unstructured heads (use_sde=False); they are replaced by the equivariant ones below.
         super().__init__(observation_space, action_space, [], features_extractor, features_dim, activation_fn, **kwargs)
         self.net_arch, self.layout, self.use_sde = net_arch, layout, use_sde
@@ -303,11 +308,22 @@ class EquiActor(Actor):
             "layout": self.layout,
             "group": self.group.name,
             "detach_features": self.detach_features,
+            "reuse_features": self.reuse_features,
         }
 
     def extract_features(self, obs: th.Tensor, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
         with th.set_grad_enabled(th.is_grad_enabled() and not self.detach_features):
-            return extract_features_reusing_last(self, obs, features_extractor)
+            if self.reuse_features:
+                return extract_features_reusing_last(self, obs, features_extractor)
+            return super().extract_features(obs, features_extractor)
+
+    def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        """SB3's ``Actor.forward``. The deterministic action is the mode of the squashed Gaussian (and of gSDE),
+        ``tanh(mu(s))``, SB3's value bit for bit, computed without the log-std head and the distribution object
+        (eval ``predict``); ``self.action_dist`` keeps the distribution of the last stochastic call."""
+        if not deterministic:
+            return super().forward(obs, deterministic)
+        return th.tanh(self.mu(self.latent_pi(self.extract_features(obs, self.features_extractor))))
 
 
 class InvariantQHead(nn.Module):
@@ -338,7 +354,11 @@ class InvariantQHead(nn.Module):
 
 
 class EquiCritic(ContinuousCritic):
-    """Twin (``n_critics``) invariant critic on an equivariant encoder; SB3's ``forward``/``q1_forward``."""
+    """Twin (``n_critics``) invariant critic on an equivariant encoder; SB3's ``forward``/``q1_forward``.
+
+    ``reuse_features=True``: the encoder is shared with the actor, whose features of the same batch the critic
+    reuses (:func:`extract_features_reusing_last`).
+    """
 
     def __init__(
         self,
@@ -353,6 +373,7 @@ class EquiCritic(ContinuousCritic):
         share_features_extractor: bool = True,
         layout: ActionLayout = BULLETARM_LAYOUT,
         group: str = "C4",
+        reuse_features: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -365,7 +386,7 @@ class EquiCritic(ContinuousCritic):
             n_critics,
             share_features_extractor,
         )
-        self.group = network_group(group, layout)
+        self.group, self.reuse_features = network_group(group, layout), reuse_features
         self.q_networks = []
         for idx in range(n_critics):
             q_net = InvariantQHead(features_dim // self.group.order, self.group, net_arch, activation_fn)
@@ -373,7 +394,9 @@ class EquiCritic(ContinuousCritic):
             self.q_networks.append(q_net)
 
     def extract_features(self, obs: th.Tensor, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
-        return extract_features_reusing_last(self, obs, features_extractor)
+        if self.reuse_features:
+            return extract_features_reusing_last(self, obs, features_extractor)
+        return super().extract_features(obs, features_extractor)
 
 
 class EquiCnnPolicy(SACPolicy):
@@ -500,13 +523,19 @@ class EquiCnnPolicy(SACPolicy):
             layout=self.action_layout,
             group=self.symmetry_group.name,
             detach_features=self.critic_trains_encoder,
+            reuse_features=self.share_features_extractor is not False,
         ).to(self.device)
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> EquiCritic:
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
         # SB3's critic reads a shared encoder without gradient; a critic-trained one needs it.
         critic_kwargs["share_features_extractor"] = self.share_features_extractor is True
-        return EquiCritic(**critic_kwargs, layout=self.action_layout, group=self.symmetry_group.name).to(self.device)
+        return EquiCritic(
+            **critic_kwargs,
+            layout=self.action_layout,
+            group=self.symmetry_group.name,
+            reuse_features=features_extractor is not None,  # the actor's encoder (the target gets its own)
+        ).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
