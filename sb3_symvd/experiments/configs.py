@@ -273,8 +273,10 @@ def _teacher_bias_preset(mode: str) -> Preset:
     return _cpu_with_task_teachers({task: dict(spec) for task, spec in BIAS_TEACHERS[mode].items()}, 1500)
 
 
-#: The constant world-frame planar drift ``(b_x, b_y)`` of the orbit experiment's biased teachers (action units).
-LIGHTWEIGHT_WORLD_BIAS: tuple[float, float] = (0.5, 0.0)
+#: The constant world-frame planar drift ``(b_x, b_y)`` of the orbit experiment's biased teachers (action units). On
+#: block reaching it takes the learned teacher from 0.51 to 0.36 over the same 100 episodes and never meets the box's
+#: clip (0.5 takes it to 0.01): ``results/orbit/measure_teacher.py``, its JSONs in ``results/orbit``.
+LIGHTWEIGHT_WORLD_BIAS: tuple[float, float] = (0.2, 0.0)
 
 
 def _cpu_lightweight_world_bias_preset() -> Preset:
