@@ -52,11 +52,14 @@ def main() -> None:
     parser.add_argument("--preset", default="cpu_lightweight_world_bias")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--bias", type=float, nargs=2, default=None, help="(b_x, b_y) instead of the preset's")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     th.set_num_threads(1)
     preset = get_preset(args.preset)
     spec = preset.teacher_for(args.task)
+    if args.bias is not None:
+        spec["bias"] = list(args.bias)
     biased = make_teacher(spec)
     probe = OrbitProbe(biased.teacher, biased.bias, biased.layout, biased.low, biased.high)
     probe.clipped, probe.residual = [], []

@@ -14,13 +14,17 @@ run() {  # preset, out, extra arguments
   OMP_NUM_THREADS=1 python -m sb3_symvd.experiments run --experiment orbit --preset "$1" --tasks $TASKS \
     --first-seed "$seed" --seeds 1 --workers 1 --display plain --out "results/orbit/$2" "${@:3}" || exit $?
 }
-for seed in 0 1 2; do
-  run cpu_lightweight_world_bias world_bias
-  run cpu_lightweight lightweight --configs orbit
+collect_and_commit() {  # what finished so far: CSVs, figures and tables of both arms, committed
   python results/orbit/collect.py --tasks $TASKS --seeds 3 || exit $?
   files=$(git ls-files --others --modified --exclude-standard results/orbit | grep -E '\.(csv|md|png)$')
+  [ -n "$files" ] || return 0
   for attempt in 1 2 3 4 5; do
-    git add $files && git commit -m "results/orbit: seed $seed of $TASKS finished (cumulative CSVs)" -- $files && break
+    git add $files && git commit -m "results/orbit: $1 finished (cumulative CSVs)" -- $files && return 0
     sleep 10  # another helper's commit holds the index lock
   done
+}
+for seed in 0 1 2; do  # seed-major: an interrupted sweep has every arm for its first seeds
+  run cpu_lightweight_world_bias world_bias
+  run cpu_lightweight lightweight --configs orbit
+  collect_and_commit "$TASKS seed $seed (world-bias arm, lightweight orbit arm)"
 done
