@@ -13,6 +13,7 @@ cores), and reports student steps per second of wall time for the whole machine.
     python benchmarks/bench_student_step.py --sides 64 --rounds 3 --no-sweep
     python benchmarks/bench_student_step.py --profile symvdsac-fast-64   # op-level breakdown (1 thread)
     python benchmarks/bench_student_step.py --levers symvdsac-fast-64    # each fast path against its alternative
+    OMP_WAIT_POLICY=PASSIVE python benchmarks/bench_student_step.py --threads 2 ...  # sleeping OpenMP workers
 
 Variants: ``symvdsac-fast-<side>`` (``CPU_PRESET_POLICY_KWARGS["fast"]``, planner teacher, symmetric distillation),
 ``symvdsac-fast-shared-<side>`` (the same with ``share_features_extractor=True``: one encoder trained by the actor
@@ -23,6 +24,7 @@ loss), ``sb3-cnn-<side>`` (SB3 ``SAC``, ``CnnPolicy``, float images, ``normalize
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import multiprocessing as mp
 import os
@@ -41,11 +43,14 @@ from bench_sac_update import predict_ms  # the same latency measurement (this sc
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.policies import ContinuousCritic
+from stable_baselines3.sac.policies import Actor
 
 import sb3_symvd  # noqa: F401  (registers the symvd/ ids)
+import sb3_symvd.common.equivariant as equivariant
 from sb3_symvd import SymVDSAC
 from sb3_symvd.common.equivariant import ExpandedFilter, _conv2d
-from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, EquiCnnExtractor
+from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, EquiCnnExtractor, EquiCritic
 
 TASK = "symvd/BlockPulling-v0"
 BATCH = 64
@@ -214,6 +219,98 @@ def _set_channels_last(model: BaseAlgorithm, enabled: bool) -> None:
             module.channels_last = enabled
 
 
+def _predict_one(model: BaseAlgorithm, obs: Any, reps: int = 20) -> Callable[[], object]:
+    def run() -> None:
+        for _ in range(reps):
+            model.predict(obs, deterministic=True)
+
+    return run
+
+
+def _with(patch: Callable[[bool], None], fn: Callable[[], object]) -> Callable[[], object]:
+    """``fn`` with ``patch(True)`` applied, undone after."""
+
+    def run() -> object:
+        patch(True)
+        try:
+            return fn()
+        finally:
+            patch(False)
+
+    return run
+
+
+def _clear_filter_caches(model: BaseAlgorithm) -> None:
+    for module in model.policy.modules():
+        if isinstance(module, ExpandedFilter):
+            module._cache = None
+
+
+def _patches(model: BaseAlgorithm) -> dict[str, Callable[[bool], None]]:
+    """``patch(enabled)`` on the code as committed: the alternatives of two kept levers (SB3's deterministic forward,
+    the feature memo on every encoder) and three tried and dropped levers."""
+    actor = model.actor
+    expand, conv2d, weight_full = ExpandedFilter.expand, equivariant._conv2d, ExpandedFilter.weight_full
+
+    def sb3_actor_forward(on: bool) -> None:
+        if on:
+            actor.forward = functools.partial(Actor.forward, actor)  # type: ignore[method-assign]
+        else:
+            actor.__dict__.pop("forward", None)
+
+    def memo_everywhere(on: bool) -> None:
+        for net in (model.actor, model.critic, model.critic_target):
+            net.reuse_features = on
+
+    def expand_channels_last(self: ExpandedFilter) -> th.Tensor:
+        if self._index is None or self._index.dim() != 4:
+            return expand(self)
+        index = self.__dict__.setdefault("_index_cl", self._index.permute(0, 2, 3, 1).contiguous())
+        flat = th.cat([p.reshape(-1) for p in self._filter_params()])
+        if self._signed:
+            flat = th.cat([flat, -flat, flat.new_zeros(1)])
+        return flat.index_select(0, index.view(-1)).view(index.shape).permute(0, 3, 1, 2)
+
+    def conv2d_channels_last(x: th.Tensor, weight: th.Tensor, bias: th.Tensor, stride: int, padding: int) -> th.Tensor:
+        if not x.is_contiguous(memory_format=th.channels_last):
+            return conv2d(x, weight.contiguous(), bias, stride, padding)
+        if padding == 0 and x.shape[-2:] == weight.shape[-2:]:  # flatten both in (k, k, C) order: views
+            x_flat, w_flat = x.permute(0, 2, 3, 1).flatten(1), weight.permute(0, 2, 3, 1).flatten(1)
+            return F.linear(x_flat, w_flat, bias)[..., None, None]
+        return conv2d(x, weight, bias, stride, padding)
+
+    def channels_last_filters(on: bool) -> None:
+        ExpandedFilter.expand = expand_channels_last if on else expand  # type: ignore[method-assign]
+        equivariant._conv2d = conv2d_channels_last if on else conv2d
+        _clear_filter_caches(model)
+
+    def target_pass_without_graph(on: bool) -> None:
+        def forward(self: EquiCritic, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+            with th.set_grad_enabled(th.is_grad_enabled() and not self.share_features_extractor):
+                features = self.extract_features(obs, self.features_extractor)
+            return tuple(q_net(th.cat([features, actions], dim=1)) for q_net in self.q_networks)
+
+        EquiCritic.forward = forward if on else ContinuousCritic.forward  # type: ignore[method-assign]
+
+    def version_precheck(on: bool) -> None:
+        def checked(self: ExpandedFilter) -> th.Tensor:
+            versions = [p._version for p in self._filter_params()]
+            if self.__dict__.get("_versions") != versions:
+                self._cache = None  # a tracked in-place write: a miss without comparing values
+            self._versions = versions
+            return weight_full(self)
+
+        ExpandedFilter.weight_full = checked if on else weight_full  # type: ignore[method-assign]
+
+    return {
+        "sb3_actor_forward": sb3_actor_forward,
+        "memo_everywhere": memo_everywhere,
+        "channels_last_filters": channels_last_filters,
+        "target_pass_without_graph": target_pass_without_graph,
+        "version_precheck": version_precheck,
+    }
+
+
 def lever_pairs(model: BaseAlgorithm) -> dict[str, tuple[Callable[[], object], Callable[[], object]]]:
     """``lever: (the alternative, the path this package takes)`` on ``model`` (a SymVDSAC variant)."""
     layers = [
@@ -269,7 +366,35 @@ def lever_pairs(model: BaseAlgorithm) -> dict[str, tuple[Callable[[], object], C
 
         return run
 
+    patches = _patches(model)
+    one = model.observation_space.sample()
+    predict = _predict_one(model, one)
+    train = update(True)
     return {
+        "eval predict, one observation (x20): SB3's Actor.forward (log-std head, distribution) vs tanh(mu(s))": (
+            _with(patches["sb3_actor_forward"], predict),
+            predict,
+        ),
+        f"SAC update, batch {BATCH}: feature memo (parameter snapshots) on separate encoders vs shared ones only": (
+            _with(patches["memo_everywhere"], train),
+            train,
+        ),
+        "tried, dropped: SAC update: contiguous filters vs channels-last filters": (
+            train,
+            _with(patches["channels_last_filters"], train),
+        ),
+        "tried, dropped: eval predict: contiguous filters vs channels-last filters and input": (
+            predict,
+            _with(patches["channels_last_filters"], _channels_last_input(model, predict)),
+        ),
+        "tried, dropped: SAC update: SB3's target pass (records a graph) vs without gradient": (
+            train,
+            _with(patches["target_pass_without_graph"], train),
+        ),
+        "tried, dropped: SAC update: value compare only vs a version-counter pre-check": (
+            train,
+            _with(patches["version_precheck"], train),
+        ),
         "filter expansion of the actor + critic layers, forward: take vs index_select": (
             take_all,
             lambda: [m.expand() for m in layers],
@@ -285,6 +410,20 @@ def lever_pairs(model: BaseAlgorithm) -> dict[str, tuple[Callable[[], object], C
         ),
         f"SAC update (train, batch {BATCH}): contiguous vs channels-last": (update(False), update(True)),
     }
+
+
+def _channels_last_input(model: BaseAlgorithm, fn: Callable[[], object]) -> Callable[[], object]:
+    """``fn`` with every observation of the encoders run channels-last (also a single one)."""
+    import sb3_symvd.common.torch_layers as torch_layers
+
+    def run() -> object:
+        threshold, torch_layers.CHANNELS_LAST_MIN_PIXELS = torch_layers.CHANNELS_LAST_MIN_PIXELS, 0
+        try:
+            return fn()
+        finally:
+            torch_layers.CHANNELS_LAST_MIN_PIXELS = threshold
+
+    return run
 
 
 def levers(name: str, rounds: int, reps: int = 10) -> None:
