@@ -505,6 +505,7 @@ def main() -> None:
         "load_before": load_before,
         "load_after": load(),
         "cpus": os.cpu_count(),
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),  # PASSIVE: idle OpenMP workers sleep instead of spin
         "torch": th.__version__,
         "python": platform.python_version(),
         "task": TASK,
@@ -516,7 +517,7 @@ def main() -> None:
     }
     print(
         f"\n{TASK}, batch {BATCH}, {args.rounds} interleaved rounds x {args.steps} steps; load before "
-        f"{load_before}, after {result['load_after']}\n"
+        f"{load_before}, after {result['load_after']}; OMP_WAIT_POLICY={result['omp_wait_policy']}\n"
     )
     print(markdown(table, sweeps))
     args.json.parent.mkdir(parents=True, exist_ok=True)
