@@ -39,7 +39,6 @@ from typing import Any
 import gymnasium as gym
 import torch as th
 import torch.nn.functional as F
-from bench_sac_update import predict_ms  # the same latency measurement (this script's folder is on sys.path)
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.logger import Logger
@@ -131,7 +130,7 @@ def interleaved(names: list[str], threads: list[int], rounds: int, steps: int) -
             per_round[f"{name}@{n}"].append({"step_ms": 1e3 * step, "update_ms": 1e3 * update, "cpu_ms": 1e3 * cpu})
         print(f"round {r + 1}/{rounds} done (load {load()})", flush=True)
     th.set_num_threads(1)
-    latency = {name: predict_ms(model, reps=200) for name, model in models.items()}
+    latency = predict_latency(models)
     table = {}
     for name, n in runs:
         key = f"{name}@{n}"
@@ -143,7 +142,8 @@ def interleaved(names: list[str], threads: list[int], rounds: int, steps: int) -
             "update_ms": statistics.median(row["update_ms"] for row in rows),
             "cpu_ms": statistics.median(row["cpu_ms"] for row in rows),
             "rounds": rows,
-            "predict_ms_1thread": latency[name],
+            "predict_ms_1thread": latency[name]["wall_ms"],
+            "predict": latency[name],
         }
         ref = f"{twin(name)}@{n}"
         if ref in per_round and ref != key:
@@ -155,6 +155,53 @@ def interleaved(names: list[str], threads: list[int], rounds: int, steps: int) -
             )
         table[key] = entry
     return table
+
+
+# ---------------------------------------------------------------------------------------------------------- predict
+def predict_latency(models: dict[str, BaseAlgorithm], rounds: int = 10, reps: int = 50) -> dict[str, dict[str, Any]]:
+    """Eval ``predict`` of one observation (deterministic, 1 thread), interleaved: each round times ``reps`` calls
+    of every model in rotating order; per model the median over rounds of the per-round median wall and CPU ms per
+    call, and the median (range) over rounds of its ratio to the SB3 twin's."""
+    observations = {name: model.observation_space.sample() for name, model in models.items()}
+    per_round: dict[str, list[tuple[float, float]]] = {name: [] for name in models}
+    names = list(models)
+    for name, model in models.items():
+        model.predict(observations[name], deterministic=True)  # eval mode, first-call allocations
+    for r in range(rounds):
+        for name in names[r % len(names) :] + names[: r % len(names)]:
+            walls, cpus = [], []
+            for _ in range(reps):
+                start, start_cpu = time.perf_counter(), time.process_time()
+                models[name].predict(observations[name], deterministic=True)
+                walls.append(time.perf_counter() - start)
+                cpus.append(time.process_time() - start_cpu)
+            per_round[name].append((1e3 * statistics.median(walls), 1e3 * statistics.median(cpus)))
+    table: dict[str, dict[str, Any]] = {}
+    for name, rows in per_round.items():
+        entry: dict[str, Any] = {
+            "wall_ms": statistics.median(w for w, _ in rows),
+            "cpu_ms": statistics.median(c for _, c in rows),
+            "rounds": rounds,
+            "reps": reps,
+        }
+        ref = twin(name)
+        if ref in per_round and ref != name:
+            ratios = [a[0] / b[0] for a, b in zip(rows, per_round[ref])]
+            entry["ratio_to_sb3"], entry["ratio_range"] = statistics.median(ratios), [min(ratios), max(ratios)]
+            entry["cpu_ratio_to_sb3"] = statistics.median(a[1] / b[1] for a, b in zip(rows, per_round[ref]))
+        table[name] = entry
+    return table
+
+
+def print_predict(table: dict[str, dict[str, Any]]) -> None:
+    print("| variant | predict ms (wall) | predict CPU ms | x SB3 (wall, range over rounds) | x SB3 (CPU) |")
+    print("|---|---|---|---|---|")
+    for name, entry in table.items():
+        ratio, cpu_ratio = "1", "1"
+        if "ratio_to_sb3" in entry:
+            ratio = f"{entry['ratio_to_sb3']:.2f} ({entry['ratio_range'][0]:.2f}-{entry['ratio_range'][1]:.2f})"
+            cpu_ratio = f"{entry['cpu_ratio_to_sb3']:.2f}"
+        print(f"| {name} | {entry['wall_ms']:.2f} | {entry['cpu_ms']:.2f} | {ratio} | {cpu_ratio} |")
 
 
 # ------------------------------------------------------------------------------------------------------------ sweep
@@ -483,6 +530,7 @@ def main() -> None:
     parser.add_argument("--no-sweep", action="store_true")
     parser.add_argument("--profile", metavar="VARIANT", help="print the op-level profile of one variant and exit")
     parser.add_argument("--levers", metavar="VARIANT", help="time each fast path against its alternative and exit")
+    parser.add_argument("--predict", action="store_true", help="only the interleaved predict latency (1 thread)")
     parser.add_argument("--json", type=Path, default=RESULTS / "student_step.json")
     args = parser.parse_args()
     if args.profile:
@@ -493,6 +541,29 @@ def main() -> None:
         return
     started, load_before = datetime.now(UTC).isoformat(timespec="seconds"), load()
     names = [f"{v}-{side}" for side in args.sides for v in args.variants]
+    if args.predict:
+        th.set_num_threads(1)
+        table = predict_latency({name: make_model(name) for name in names}, rounds=args.rounds)
+        print(
+            f"\neval predict of one observation, 1 thread, {args.rounds} interleaved rounds x 50 calls; load before "
+            f"{load_before}, after {load()}\n"
+        )
+        print_predict(table)
+        args.json.write_text(
+            json.dumps(
+                {
+                    "started": started,
+                    "load_before": load_before,
+                    "load_after": load(),
+                    "torch": th.__version__,
+                    "predict": table,
+                },
+                indent=1,
+            )
+            + "\n"
+        )
+        print(f"\nwrote {args.json}")
+        return
     table = interleaved(names, args.threads, args.rounds, args.steps)
     sweeps: list[dict[str, Any]] = []
     if not args.no_sweep:
@@ -520,6 +591,8 @@ def main() -> None:
         f"{load_before}, after {result['load_after']}; OMP_WAIT_POLICY={result['omp_wait_policy']}\n"
     )
     print(markdown(table, sweeps))
+    print()
+    print_predict({entry["variant"]: entry["predict"] for entry in table.values() if entry["threads"] == 1})
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=1) + "\n")
     print(f"\nwrote {args.json}")
