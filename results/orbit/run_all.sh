@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The orbit experiment (issue 15): orbit vs symmetric vs naive distillation into the same equivariant student
-# (experiment `orbit`), block reaching, 3 seeds, one run at a time, seed by seed:
+# (experiment `orbit`), block reaching, 3 seeds, one run at a time, arm by arm, seed by seed:
 #   world_bias/   preset cpu_lightweight_world_bias: the learned teacher + a constant world-frame drift, all three arms
 #   lightweight/  preset cpu_lightweight: the orbit arm only; symvd and naive_equi are the seven-task sweep's runs,
 #                 imported by collect.py (identical specs), never re-run here
@@ -23,8 +23,11 @@ collect_and_commit() {  # what finished so far: CSVs, figures and tables of both
     sleep 10  # another helper's commit holds the index lock
   done
 }
-for seed in 0 1 2; do  # seed-major: an interrupted sweep has every arm for its first seeds
-  run cpu_lightweight_world_bias world_bias
+for seed in 0 1 2; do  # first the lightweight arm: its symmetric and naive runs exist, 3 orbit runs complete it
   run cpu_lightweight lightweight --configs orbit
-  collect_and_commit "$TASKS seed $seed (world-bias arm, lightweight orbit arm)"
+  collect_and_commit "$TASKS seed $seed, lightweight orbit arm"
+done
+for seed in 0 1 2; do
+  run cpu_lightweight_world_bias world_bias
+  collect_and_commit "$TASKS seed $seed, world-bias arm"
 done
