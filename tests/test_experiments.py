@@ -15,7 +15,14 @@ from toy_env import ToyReachGraspEnv
 from sb3_symvd.experiments import RESULT_COLUMNS, collect, get_preset, plan_runs, sweep
 from sb3_symvd.experiments.cli import main, parse_overrides
 from sb3_symvd.experiments.configs import TASKS
-from sb3_symvd.experiments.plotting import curve_summary, load_results, plot_curves, results_table, task_order
+from sb3_symvd.experiments.plotting import (
+    curve_summary,
+    load_results,
+    per_seed_table,
+    plot_curves,
+    results_table,
+    task_order,
+)
 from sb3_symvd.experiments.stats import aggregate, iqm, mean_se_text, standard_error, stratified_bootstrap_ci
 from sb3_symvd.symvd_sac.lambda_controller import DEFAULT_LAMBDA_MAX
 
@@ -163,6 +170,20 @@ def test_results_table_reports_final_mean_and_standard_error():
     last = frame[(frame.step == 1000) & (frame.config == "symvd") & (frame.task == "block_reaching")]["eval_reward"]
     row = next(line for line in results_table(frame).splitlines() if line.startswith("| SymVD"))
     assert f"{last.mean():.2f} ± {standard_error(last.to_numpy()):.2f} (n=3)" in row
+
+
+def test_per_seed_table_gives_each_seeds_final_and_mean_over_evaluations(tmp_path):
+    frame = small_results()
+    run = frame[(frame.config == "symvd") & (frame.task == "block_pulling")]
+    row = next(line for line in per_seed_table(frame).splitlines() if line.startswith("| block pulling | SymVD"))
+    finals = run[run.step == 1000].sort_values("seed")["eval_reward"]
+    speeds = run[run.step > 0].groupby("seed")["eval_reward"].mean()  # step 0 (before training) excluded
+    assert ", ".join(f"{v:.2f}" for v in finals) in row and f"{finals.mean():.2f}" in row
+    assert ", ".join(f"{v:.2f}" for v in speeds) in row and f"| {speeds.mean():.2f} |" in row
+    csv = tmp_path / "distillation.csv"
+    frame.to_csv(csv, index=False)
+    assert main(["plot", "--results", str(csv)]) == 0
+    assert (tmp_path / "distillation_per_seed.md").read_text().strip() == per_seed_table(load_results(csv))
 
 
 def test_a_single_seed_is_printed_without_a_spread():

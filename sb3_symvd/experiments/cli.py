@@ -38,6 +38,7 @@ from sb3_symvd.experiments.plan import collect, collect_final_evals, plan_runs
 from sb3_symvd.experiments.plotting import (
     generalisation_table,
     load_results,
+    per_seed_table,
     plot_aggregate,
     plot_curves,
     plot_generalisation,
@@ -160,14 +161,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def write_figures(frame, prefix: Path, title: str) -> list[Path]:
-    """``<prefix>.png`` (curves), ``<prefix>_aggregate.png`` (IQM) and ``<prefix>.md`` (table)."""
+    """``<prefix>.png`` (curves), ``<prefix>_aggregate.png`` (IQM), ``<prefix>.md`` (table) and
+    ``<prefix>_per_seed.md`` (each seed's final reward and mean over evaluations)."""
     prefix.parent.mkdir(parents=True, exist_ok=True)
     written = [plot_curves(frame, prefix.with_suffix(".png"), title=title)]
     written.append(plot_aggregate(frame, prefix.parent / f"{prefix.name}_aggregate.png"))
     table = prefix.with_suffix(".md")
     table.write_text(results_table(frame) + "\n")
-    written.append(table)
-    return written
+    per_seed = prefix.parent / f"{prefix.name}_per_seed.md"
+    per_seed.write_text(per_seed_table(frame) + "\n")
+    return [*written, table, per_seed]
 
 
 def _sweep_and_collect(args, experiment: str, **plan_kwargs):

@@ -226,6 +226,30 @@ def results_table(frame: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def per_seed_table(frame: pd.DataFrame) -> str:
+    """A Markdown table per task and configuration: each seed's final reward and its mean over the evaluations
+    after step 0 (a learning-speed measure: two students that end level can differ in it), then their means over
+    seeds. Rows: ``task | configuration | final (per seed) | final (mean) | mean over evals (per seed) | (mean)``."""
+    trained = frame[frame["step"] > 0]
+    final = final_rows(frame).set_index(["task", "config", "seed"])["eval_reward"]
+    speed = trained.groupby(["task", "config", "seed"])["eval_reward"].mean()
+    header = ["task", "configuration", "final, per seed", "final, mean", "mean over evals, per seed", "mean"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for task in task_order(frame["task"].unique()):
+        for config in _ordered(frame[frame.task == task]["config"]):
+            finals, speeds = final.loc[(task, config)], speed.loc[(task, config)]
+            cells = [
+                task.replace("_", " "),
+                label(config),
+                ", ".join(f"{v:.2f}" for v in finals),
+                f"{finals.mean():.2f}",
+                ", ".join(f"{v:.2f}" for v in speeds),
+                f"{speeds.mean():.2f}",
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def generalisation_table(final: pd.DataFrame) -> str:
     """A Markdown table of final rewards on seen vs rotated initial configurations (mean ± s.e. over seeds)."""
     if final.empty:
