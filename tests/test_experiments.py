@@ -173,7 +173,7 @@ def test_results_table_reports_final_mean_and_standard_error():
 
 
 def test_per_seed_table_gives_each_seeds_final_and_mean_over_evaluations(tmp_path):
-    frame = small_results()
+    frame = small_results().sample(frac=1.0, random_state=0)  # rows in no particular order, as a CSV may hold them
     run = frame[(frame.config == "symvd") & (frame.task == "block_pulling")]
     row = next(line for line in per_seed_table(frame).splitlines() if line.startswith("| block pulling | SymVD"))
     finals = run[run.step == 1000].sort_values("seed")["eval_reward"]

@@ -231,7 +231,7 @@ def per_seed_table(frame: pd.DataFrame) -> str:
     after step 0 (a learning-speed measure: two students that end level can differ in it), then their means over
     seeds. Rows: ``task | configuration | final (per seed) | final (mean) | mean over evals (per seed) | (mean)``."""
     trained = frame[frame["step"] > 0]
-    final = final_rows(frame).set_index(["task", "config", "seed"])["eval_reward"]
+    final = final_rows(frame).set_index(["task", "config", "seed"])["eval_reward"].sort_index()
     speed = trained.groupby(["task", "config", "seed"])["eval_reward"].mean()
     header = ["task", "configuration", "final, per seed", "final, mean", "mean over evals, per seed", "mean"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
