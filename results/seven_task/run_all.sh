@@ -1,14 +1,17 @@
 #!/usr/bin/env bash
 # The seven-task experiment (issue 14): 4 configurations x 7 tasks x 3 seeds with the learned lightweight teachers,
-# task by task, at the lowest CPU priority, one run at a time. Resumable: finished runs are skipped, so re-running
+# task by task, WORKERS runs at a time (default 1). Resumable: finished runs are skipped, so re-running
 # this script continues where it stopped. Each task starts once its teacher checkpoint is committed; when a task
-# finishes, the cumulative CSV, figures and table are committed.
+# finishes, the cumulative CSV, figures, tables and the finished runs' markers (spec.json, progress.csv, done.json:
+# what lets a fresh clone resume) are committed. WORKERS=2 runs two at a time (one per core, one thread each).
 #
-#   nohup results/seven_task/run_all.sh > /tmp/seven_task.log 2>&1 &      (from the repository root)
+#   setsid nohup results/seven_task/run_all.sh > /tmp/seven_task.log 2>&1 &      (from the repository root)
 set -u
 cd "$(git rev-parse --show-toplevel)"
 TASKS=(block_reaching block_pulling block_pushing object_picking drawer_opening block_in_bowl block_stacking)
 SEEDS=${SEEDS:-3}
+WORKERS=${WORKERS:-1}
+OUT=results/seven_task
 finished=()
 for task in "${TASKS[@]}"; do
   until git ls-files --error-unmatch "results/teachers/$task/td3bc.zip" > /dev/null 2>&1; do
@@ -17,19 +20,23 @@ for task in "${TASKS[@]}"; do
   done
   finished+=("$task")
   OMP_NUM_THREADS=1 nice -n 10 python -m sb3_symvd.experiments run --experiment distillation \
-    --preset cpu_lightweight --tasks "${finished[@]}" --seeds "$SEEDS" --workers 1 --display plain \
-    --out results/seven_task
+    --preset cpu_lightweight --tasks "${finished[@]}" --seeds "$SEEDS" --workers "$WORKERS" --display plain \
+    --out "$OUT"
   status=$?
   if [ "$status" -ne 0 ]; then
     echo "sweep exited $status on $task: stopping (re-run this script to resume)"
     exit "$status"
   fi
+  outputs=("$OUT/distillation.csv" "$OUT/distillation.md" "$OUT/distillation_per_seed.md" "$OUT/distillation.png"
+    "$OUT/distillation_aggregate.png")
+  for done in $(git ls-files --others --exclude-standard "$OUT/runs" | grep '/done\.json$'); do
+    run=$(dirname "$done")
+    outputs+=("$run/spec.json" "$run/progress.csv" "$run/done.json")
+  done
   for attempt in 1 2 3 4 5; do
-    git add results/seven_task/distillation.csv results/seven_task/distillation.md \
-      results/seven_task/distillation.png results/seven_task/distillation_aggregate.png &&
-      git commit -m "results/seven_task: $task finished ($SEEDS seeds x 4 configurations, cumulative CSV)" \
-        -- results/seven_task/distillation.csv results/seven_task/distillation.md \
-        results/seven_task/distillation.png results/seven_task/distillation_aggregate.png && break
+    git add "${outputs[@]}" &&
+      git commit -m "results/seven_task: $task finished ($SEEDS seeds x 4 configurations, cumulative CSV, run markers)" \
+        -- "${outputs[@]}" && break
     sleep 10  # another helper's commit holds the index lock
   done
 done
