@@ -12,6 +12,7 @@ import pytest
 from matplotlib import pyplot as plt
 from toy_env import ToyReachGraspEnv
 
+from sb3_symvd.envs import TASK_TABLE, UNCALIBRATED_TEACHER
 from sb3_symvd.experiments import RESULT_COLUMNS, collect, get_preset, plan_runs, sweep
 from sb3_symvd.experiments.cli import main, parse_overrides
 from sb3_symvd.experiments.configs import TASKS
@@ -343,6 +344,30 @@ def test_a_run_finished_before_a_new_preset_field_still_counts_as_done(tmp_path)
     (spec.path / "spec.json").write_text(json.dumps(stored))
     with pytest.raises(ValueError, match="finished run with other settings"):
         spec.is_done()
+
+
+def test_only_the_runs_own_teacher_is_part_of_its_identity(tmp_path):
+    """A run stays done when the preset changes another task's teacher; its own teacher changing is a new run."""
+    (spec,) = plan_runs("distillation", ["block_reaching"], [0], get_preset("cpu"), tmp_path, configs=["sac"])
+    spec.path.mkdir(parents=True)
+    (spec.path / "spec.json").write_text(json.dumps(spec.to_json(), default=str))
+    (spec.path / "done.json").write_text("{}")
+    other = get_preset("cpu").with_overrides({"teachers.block_stacking": {"kind": "planner"}, "teacher": None})
+    (same,) = plan_runs("distillation", ["block_reaching"], [0], other, tmp_path, configs=["sac"])
+    assert same.is_done()
+    own = get_preset("cpu").with_overrides({"teachers.block_reaching": {"kind": "planner"}})
+    (changed,) = plan_runs("distillation", ["block_reaching"], [0], own, tmp_path, configs=["sac"])
+    with pytest.raises(ValueError, match="finished run with other settings"):
+        changed.is_done()
+
+
+def test_cpu_and_paper_presets_give_every_task_its_default_teacher():
+    """The presets distil from what SymVDSAC uses without a teacher argument, never the fallback perfect planner."""
+    for name in ("cpu", "paper"):
+        preset = get_preset(name)
+        for key, task in TASK_TABLE.items():
+            assert preset.teacher_for(task.key) == task.default_teacher, (name, key)
+    assert get_preset("cpu").teacher_for("block_stacking") == UNCALIBRATED_TEACHER != {"kind": "planner"}
 
 
 def test_plot_two_sweeps_side_by_side(tmp_path, capsys):

@@ -13,7 +13,7 @@ from sb3_symvd import SymVDSAC
 from sb3_symvd.common.buffers import TeacherLabelled, TeacherNStepReplayBuffer
 from sb3_symvd.drqfd import DrQfD
 from sb3_symvd.envs import TASK_TABLE, UNCALIBRATED_TEACHER, find_task
-from sb3_symvd.experiments.configs import CALIBRATED_TEACHERS, PAPER_TEACHER_REWARD, TASKS
+from sb3_symvd.experiments.configs import PAPER_TEACHER_REWARD, TASK_DEFAULT_TEACHERS, TASKS
 from sb3_symvd.teachers import ImperfectTeacher
 
 MLP = dict(net_arch=[16])
@@ -29,10 +29,12 @@ def _toy(n_envs=1, seed=0):
 def test_one_task_table_feeds_the_experiment_tables():
     assert TASKS == {task.key: task.id for task in TASK_TABLE.values()} and len(TASKS) == 7
     assert PAPER_TEACHER_REWARD["block_pulling"] == 0.287 and PAPER_TEACHER_REWARD["block_in_bowl"] == 0.514
-    assert set(CALIBRATED_TEACHERS) == {"block_reaching", "block_pulling"}
+    calibrated = {task.key for task in TASK_TABLE.values() if task.calibrated_teacher is not None}
+    assert calibrated == {"block_reaching", "block_pulling"} and set(TASK_DEFAULT_TEACHERS) == set(TASKS)
     for task in TASK_TABLE.values():
-        expected = CALIBRATED_TEACHERS.get(task.key, UNCALIBRATED_TEACHER)
+        expected = task.calibrated_teacher if task.key in calibrated else UNCALIBRATED_TEACHER
         assert task.default_teacher == expected and task.default_teacher is not task.calibrated_teacher
+        assert TASK_DEFAULT_TEACHERS[task.key] == expected
 
 
 def test_the_task_of_an_env_is_found_by_its_id_or_its_class():

@@ -153,13 +153,13 @@ SAC_KWARGS: dict[str, Any] = {
     "n_demo_episodes": 100,
 }
 
-#: The calibrated imperfect teachers of ``sb3_symvd.envs.TASK_TABLE`` (a symmetry-breaking, orientation-dependent
-#: planar bias, ~0.4 at calibration); the runs re-measure them on their own demonstration episodes
-#: (``teacher_reward`` in the CSV). Other tasks: calibrate with ``sb3_symvd.teachers.calibrate`` and pass
-#: ``--set teachers.<task>='{...}'``.
-CALIBRATED_TEACHERS: dict[str, dict[str, Any]] = {
-    task.key: task.default_teacher for task in TASK_TABLE.values() if task.calibrated_teacher is not None
-}
+#: Every task's default teacher (``TaskInfo.default_teacher``): its calibrated imperfect planner (a
+#: symmetry-breaking, orientation-dependent planar bias, ~0.4 at calibration), else the uncalibrated
+#: ``sb3_symvd.envs.UNCALIBRATED_TEACHER``. It is what ``SymVDSAC`` distils from on that task without a ``teacher``
+#: argument, and so what the ``cpu`` and ``paper`` presets give it (not the preset's fallback planner, which is
+#: perfect). The runs re-measure each on their own demonstration episodes (``teacher_reward`` in the CSV); calibrate
+#: another with ``sb3_symvd.teachers.calibrate`` and pass ``--set teachers.<task>='{...}'``.
+TASK_DEFAULT_TEACHERS: dict[str, dict[str, Any]] = {task.key: task.default_teacher for task in TASK_TABLE.values()}
 
 
 def _paper_preset() -> Preset:
@@ -172,7 +172,7 @@ def _paper_preset() -> Preset:
         algo_kwargs={**SAC_KWARGS, "buffer_size": 100_000},
         cnn_policy_kwargs=cnn_policy_kwargs(64),
         equi_policy_kwargs={"n_hidden": 64, "encoder": "reference"},
-        teachers=dict(CALIBRATED_TEACHERS),
+        teachers=dict(TASK_DEFAULT_TEACHERS),
         n_final_eval_episodes=100,
     )
 
@@ -190,7 +190,7 @@ def _cpu_preset() -> Preset:
         algo_kwargs={**SAC_KWARGS, "buffer_size": 20_000, "n_demo_episodes": 25},
         cnn_policy_kwargs=cnn_policy_kwargs(CPU_PRESET_POLICY_KWARGS["fast"]["n_hidden"], "strided"),
         equi_policy_kwargs=dict(CPU_PRESET_POLICY_KWARGS["fast"]),
-        teachers=dict(CALIBRATED_TEACHERS),
+        teachers=dict(TASK_DEFAULT_TEACHERS),
         n_final_eval_episodes=20,
     )
 

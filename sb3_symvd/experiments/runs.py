@@ -105,10 +105,14 @@ _NO_DEFAULT = object()
 
 def _identity(spec_json: dict[str, Any]) -> dict[str, Any]:
     """What makes two runs the same run: everything but the experiment that asked for it and where it lives. Preset
-    settings at their default are left out, so a run finished before a new preset field existed still matches."""
+    settings at their default are left out, so a run finished before a new preset field existed still matches. Of
+    the preset's teachers only the run's own counts (``teacher_for`` its task): a teacher given to another task does
+    not make it another run."""
     identity = {k: v for k, v in spec_json.items() if k not in ("experiment", "run_dir")}
     defaults = _preset_defaults()
-    preset = identity.get("preset", {})
+    preset = dict(identity.get("preset", {}))
+    teachers = preset.pop("teachers", {})
+    preset["teacher"] = teachers.get(identity.get("task"), preset.get("teacher", defaults["teacher"]))
     identity["preset"] = {k: v for k, v in preset.items() if v != defaults.get(k, _NO_DEFAULT)}
     return identity
 

@@ -227,6 +227,18 @@ def extract_features_reusing_last(
     return features
 
 
+class ReusesSharedFeatures:
+    """``extract_features`` through :func:`extract_features_reusing_last` when ``reuse_features`` is set (an encoder
+    shared by the actor and the critic), SB3's otherwise. Mixed in before SB3's ``Actor`` / ``ContinuousCritic``."""
+
+    reuse_features: bool
+
+    def extract_features(self, obs: th.Tensor, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
+        if self.reuse_features:
+            return extract_features_reusing_last(self, obs, features_extractor)
+        return super().extract_features(obs, features_extractor)
+
+
 class TiedSdeLogStd(nn.Module):
     """The gSDE log-std matrix ``(|G| F, d)`` (``(|G| F, 1)`` without ``full_std``), tied so that gSDE is exactly
     equivariant: one value per regular field (shared by its ``|G|`` elements), and one column shared by ``(dx, dy)``.
@@ -249,7 +261,7 @@ class TiedSdeLogStd(nn.Module):
         return self.free.repeat_interleave(self.order, dim=0).index_select(1, self.columns)
 
 
-class EquiActor(Actor):
+class EquiActor(ReusesSharedFeatures, Actor):
     """SAC actor whose squashed Gaussian is exactly equivariant under ``group`` (see the module docstring).
 
     ``net_arch`` lists the widths (regular fields) of hidden 1x1 layers between the encoder and the heads. With
@@ -313,8 +325,6 @@ class EquiActor(Actor):
 
     def extract_features(self, obs: th.Tensor, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
         with th.set_grad_enabled(th.is_grad_enabled() and not self.detach_features):
-            if self.reuse_features:
-                return extract_features_reusing_last(self, obs, features_extractor)
             return super().extract_features(obs, features_extractor)
 
     def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
@@ -353,7 +363,7 @@ class InvariantQHead(nn.Module):
         return self.out(self.pool(self.hidden(hidden)))
 
 
-class EquiCritic(ContinuousCritic):
+class EquiCritic(ReusesSharedFeatures, ContinuousCritic):
     """Twin (``n_critics``) invariant critic on an equivariant encoder; SB3's ``forward``/``q1_forward``.
 
     ``reuse_features=True``: the encoder is shared with the actor, whose features of the same batch the critic
@@ -392,11 +402,6 @@ class EquiCritic(ContinuousCritic):
             q_net = InvariantQHead(features_dim // self.group.order, self.group, net_arch, activation_fn)
             self.add_module(f"qf{idx}", q_net)
             self.q_networks.append(q_net)
-
-    def extract_features(self, obs: th.Tensor, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
-        if self.reuse_features:
-            return extract_features_reusing_last(self, obs, features_extractor)
-        return super().extract_features(obs, features_extractor)
 
 
 class EquiCnnPolicy(SACPolicy):
