@@ -7,7 +7,7 @@
 # 1,500 to fit the shared machine).
 #
 # Seed by seed: round n runs seeds 0..n-1 of both tasks (finished runs are skipped, so re-running resumes) and
-# commits the cumulative generalisation{.csv,_final.csv,.md,.png}.
+# commits the cumulative generalisation{.csv,_final.csv,.md,.png} and the finished runs' markers.
 #
 #   nohup results/generalisation_lightweight/run_all.sh > /tmp/generalisation_lightweight.log 2>&1 &
 set -u
@@ -18,16 +18,12 @@ FILES=("$OUT"/generalisation.csv "$OUT"/generalisation_final.csv "$OUT"/generali
 for n in $(seq 1 "$SEEDS"); do
   OMP_NUM_THREADS=1 python -m sb3_symvd.experiments generalisation --preset cpu_lightweight \
     --tasks block_reaching block_pulling --configs naive symvd --seeds "$n" \
-    --set task_timesteps.block_pulling=1500 --workers 1 --display plain --out "$OUT"
+    --set task_timesteps.block_pulling=1500 --workers "${WORKERS:-1}" --display plain --out "$OUT"
   status=$?
   if [ "$status" -ne 0 ]; then
     echo "generalisation exited $status at seed round $n: stopping (re-run this script to resume)"
     exit "$status"
   fi
-  for attempt in 1 2 3 4 5; do
-    git add "${FILES[@]}" &&
-      git commit -m "results/generalisation_lightweight: seeds 0-$((n - 1)) of block reaching and pulling finished" \
-        -- "${FILES[@]}" && break
-    sleep 10  # another helper's commit holds the index lock
-  done
+  scripts/commit_results.sh "results/generalisation_lightweight: seeds 0-$((n - 1)) of block reaching and pulling finished (run markers)" \
+    "$OUT" "${FILES[@]}"
 done
