@@ -32,7 +32,11 @@ symvd/BlockInBowl-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 1.0
+    kind: imperfect_planner
   train_freq: 1
 symvd/BlockPulling-v0:
   batch_size: 64
@@ -102,7 +106,11 @@ symvd/BlockPushing-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 1.0
+    kind: imperfect_planner
   train_freq: 1
 symvd/BlockReaching-v0:
   batch_size: 64
@@ -172,7 +180,11 @@ symvd/BlockStacking-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 1.0
+    kind: imperfect_planner
   train_freq: 1
 symvd/DrawerOpening-v0:
   batch_size: 64
@@ -205,7 +217,11 @@ symvd/DrawerOpening-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 1.0
+    kind: imperfect_planner
   train_freq: 1
 symvd/ObjectPicking-v0:
   batch_size: 64
@@ -238,5 +254,9 @@ symvd/ObjectPicking-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 1.0
+    kind: imperfect_planner
   train_freq: 1

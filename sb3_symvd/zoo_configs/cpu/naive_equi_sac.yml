@@ -27,7 +27,11 @@ symvd/BlockInBowl-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 1.0
+    kind: imperfect_planner
   train_freq: 1
 symvd/BlockPulling-v0:
   batch_size: 64
@@ -87,7 +91,11 @@ symvd/BlockPushing-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 1.0
+    kind: imperfect_planner
   train_freq: 1
 symvd/BlockReaching-v0:
   batch_size: 64
@@ -147,7 +155,11 @@ symvd/BlockStacking-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 1.0
+    kind: imperfect_planner
   train_freq: 1
 symvd/DrawerOpening-v0:
   batch_size: 64
@@ -175,7 +187,11 @@ symvd/DrawerOpening-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 1.0
+    kind: imperfect_planner
   train_freq: 1
 symvd/ObjectPicking-v0:
   batch_size: 64
@@ -203,5 +219,9 @@ symvd/ObjectPicking-v0:
   target_alpha: 1.05
   target_entropy: -5.0
   tau: 0.01
-  teacher: {kind: planner}
+  teacher:
+    bias: [0.0, 1.0]
+    bias_mode: orientation
+    bias_scale: 1.0
+    kind: imperfect_planner
   train_freq: 1
