@@ -1,5 +1,5 @@
-"""Command line: ``python -m sb3_symvd.teachers {calibrate,train,train-all,evaluate,export,serve} ...`` (``--help`` on
-each)."""
+"""Command line: ``python -m sb3_symvd.teachers {calibrate,train,train-all,evaluate,symmetry-breaking,export,serve}
+...`` (``--help`` on each)."""
 
 from __future__ import annotations
 
@@ -149,6 +149,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_symmetry_breaking(args: argparse.Namespace) -> int:
+    from sb3_symvd.common.torch_layers import network_group
+    from sb3_symvd.teachers.symmetry_breaking import symmetry_breaking, teacher_states
+
+    teacher = make_teacher(args.teacher)
+    env = make_seeded_vec_env(args.env, args.n_envs, args.seed, args.env_kwargs)
+    observations = teacher_states(teacher, env, args.episodes)
+    env.close()
+    shares = symmetry_breaking(teacher, observations, network_group(args.group))
+    record = {"env": args.env, "teacher": repr(teacher), "spec": args.teacher, "group": args.group}
+    _write(args.output, {**record, "n_episodes": args.episodes, "n_states": len(observations), "shares": shares})
+    return 0
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     from sb3_symvd.teachers.export import export_lerobot
 
@@ -267,6 +281,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="episodes evaluated")
     p.add_argument("--output", help="also write the result to this JSON file")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser(
+        "symmetry-breaking",
+        formatter_class=HelpFormatter,
+        help="share of a teacher's action that is not equivariant, per component, on its own states",
+    )
+    _add_env_arguments(p)
+    p.add_argument("--teacher", required=True, help="spec (JSON) of a teacher that acts on observations")
+    p.add_argument("--episodes", type=int, default=10, help="teacher episodes whose states are measured")
+    p.add_argument("--group", default="C4", help="symmetry group: C4, D4 or C8")
+    p.add_argument("--output", help="also write the result to this JSON file")
+    p.set_defaults(func=cmd_symmetry_breaking)
 
     p = sub.add_parser(
         "export",
