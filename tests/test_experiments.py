@@ -131,6 +131,26 @@ def test_generalisation_on_the_real_block_reaching_task(tmp_path, capsys):
     assert spec["final_eval_env_kwargs"]["rotated_90deg"] == {"init_rotation": 1}
 
 
+def test_final_evaluation_splits_are_paired_on_one_seed_schedule(tmp_path, monkeypatch):
+    """Every split is evaluated on the same episode seeds: episode j of a turned split is episode j of "seen"
+    turned (test_envs.py: init_rotation is exactly the turned scene), so seen-vs-rotated is a paired comparison."""
+    from sb3_symvd.experiments import runs
+
+    seeds = {}
+
+    def record_seed(model, spec, env_kwargs, seed):
+        seeds[json.dumps(env_kwargs)] = seed
+        return 0.0
+
+    monkeypatch.setattr(runs, "_mean_reward", record_seed)
+    splits = {"seen": {}, "other": {"max_steps": 5}}
+    (spec,) = plan_runs(
+        "generalisation", [TOY], [3], tiny_preset(), tmp_path, configs=["sac"], final_eval_env_kwargs=splits
+    )
+    assert runs.run_one(spec)["final_eval"] == {"seen": 0.0, "other": 0.0}
+    assert len(seeds) == 2 and set(seeds.values()) == {3 + runs.FINAL_EVAL_SEED_OFFSET}
+
+
 def small_results() -> pd.DataFrame:
     rng = np.random.default_rng(0)
     rows = []

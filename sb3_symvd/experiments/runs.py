@@ -45,7 +45,8 @@ class RunSpec:
     :param train_env_kwargs: extra env kwargs for training and the learning-curve evaluations (e.g. a restricted
         initial configuration for the generalisation test).
     :param final_eval_env_kwargs: after training, evaluate ``n_final_eval_episodes`` on each named split with these
-        extra env kwargs (e.g. ``{"seen": {...}, "rotated": {...}}``); empty means no final evaluation.
+        extra env kwargs (e.g. ``{"seen": {...}, "rotated": {...}}``), every split on the same episode seeds
+        (paired); empty means no final evaluation.
     """
 
     experiment: str
@@ -237,6 +238,11 @@ def teacher_reward_of(model: Any) -> float:
     return math.nan if value is None else float(value)
 
 
+#: Seed of the first final-evaluation episode, after the run's own seed (training envs: ``seed``, periodic
+#: evaluations: ``seed + 10_000``).
+FINAL_EVAL_SEED_OFFSET = 20_000
+
+
 def run_one(spec: RunSpec) -> dict[str, Any]:
     """Train and evaluate one run; returns (and writes to ``done.json``) its summary. Raises on any failure, and
     :class:`~sb3_symvd.experiments.locks.RunLocked` when another live process is writing the run."""
@@ -265,9 +271,11 @@ def _run_locked(spec: RunSpec) -> dict[str, Any]:
         model = build_model(spec, env)
         recorder = ProgressRecorder(spec, eval_env, run_dir / "progress.csv")
         model.learn(spec.preset.total_timesteps, callback=recorder, tb_log_name=spec.config)
+        # one episode-seed schedule for every split: with init_rotation, episode j of a turned split is episode j
+        # of "seen" turned (tests/test_envs.py), so the splits compare the same scenes, paired
         final = {
-            split: _mean_reward(model, spec, kwargs, spec.seed + 20_000 + i)
-            for i, (split, kwargs) in enumerate(spec.final_eval_env_kwargs.items())
+            split: _mean_reward(model, spec, kwargs, spec.seed + FINAL_EVAL_SEED_OFFSET)
+            for split, kwargs in spec.final_eval_env_kwargs.items()
         }
     finally:
         env.close()
