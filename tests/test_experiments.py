@@ -191,6 +191,10 @@ def test_results_table_reports_final_mean_and_standard_error():
     last = frame[(frame.step == 1000) & (frame.config == "symvd") & (frame.task == "block_reaching")]["eval_reward"]
     row = next(line for line in results_table(frame).splitlines() if line.startswith("| SymVD"))
     assert f"{last.mean():.2f} ± {standard_error(last.to_numpy()):.2f} (n=3)" in row
+    assert row.split(" | ")[-2] == "1000"  # the final step
+    shorter = frame[~((frame.task == "block_pulling") & (frame.step == 1000))]  # pulling's budget: 500 steps
+    row = next(line for line in results_table(shorter).splitlines() if line.startswith("| SymVD"))
+    assert row.split(" | ")[-2] == "500-1000"  # a range, not the median of mixed budgets
 
 
 def test_per_seed_table_gives_each_seeds_final_and_mean_over_evaluations(tmp_path):

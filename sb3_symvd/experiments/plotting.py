@@ -202,8 +202,9 @@ def final_rows(frame: pd.DataFrame) -> pd.DataFrame:
 
 def results_table(frame: pd.DataFrame) -> str:
     """A Markdown table: per configuration, final reward per task (mean ± s.e. over seeds), IQM [95% CI] over all
-    tasks (the cell names the statistic: the mean below ``stats.MIN_RUNS_FOR_IQM`` runs), the median training
-    wall-clock per run; a teacher row from the measured teacher rewards."""
+    tasks (the cell names the statistic: the mean below ``stats.MIN_RUNS_FOR_IQM`` runs), the final step (a range
+    when the tasks' budgets differ), the median training wall-clock per run; a teacher row from the measured teacher
+    rewards."""
     last = final_rows(frame)
     tasks = task_order(last["task"].unique())
     header = ["configuration", *[t.replace("_", " ") for t in tasks], "IQM [95% CI]", "steps", "wall-clock/run"]
@@ -215,7 +216,8 @@ def results_table(frame: pd.DataFrame) -> str:
             values = part[part.task == task]["eval_reward"].to_numpy()
             cells.append(mean_se_text(values))
         cells.append(aggregate([g["eval_reward"].to_numpy() for _, g in part.groupby("task")]).text())
-        cells.append(f"{int(part['step'].median())}")
+        budgets = sorted({int(step) for step in part["step"]})  # per-task budgets differ (SEVEN_TASK_TIMESTEPS)
+        cells.append(f"{budgets[0]}" if len(budgets) == 1 else f"{budgets[0]}-{budgets[-1]}")
         cells.append(f"{part['wall_clock'].median() / 60:.1f} min" if "wall_clock" in part else "–")
         lines.append("| " + " | ".join(cells) + " |")
     teachers = teacher_rewards(frame)
