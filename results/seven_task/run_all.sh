@@ -27,16 +27,7 @@ for task in "${TASKS[@]}"; do
     echo "sweep exited $status on $task: stopping (re-run this script to resume)"
     exit "$status"
   fi
-  outputs=("$OUT/distillation.csv" "$OUT/distillation.md" "$OUT/distillation_per_seed.md" "$OUT/distillation.png"
-    "$OUT/distillation_aggregate.png")
-  for done in $(git ls-files --others --exclude-standard "$OUT/runs" | grep '/done\.json$'); do
-    run=$(dirname "$done")
-    outputs+=("$run/spec.json" "$run/progress.csv" "$run/done.json")
-  done
-  for attempt in 1 2 3 4 5; do
-    git add "${outputs[@]}" &&
-      git commit -m "results/seven_task: $task finished ($SEEDS seeds x 4 configurations, cumulative CSV, run markers)" \
-        -- "${outputs[@]}" && break
-    sleep 10  # another helper's commit holds the index lock
-  done
+  scripts/commit_results.sh "results/seven_task: $task finished ($SEEDS seeds x 4 configurations, cumulative CSV, run markers)" \
+    "$OUT" "$OUT/distillation.csv" "$OUT/distillation.md" "$OUT/distillation_per_seed.md" "$OUT/distillation.png" \
+    "$OUT/distillation_aggregate.png"
 done
