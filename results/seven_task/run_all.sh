@@ -19,6 +19,12 @@ for task in "${TASKS[@]}"; do
     sleep 120
   done
   finished+=("$task")
+  done_runs=$(ls "$OUT"/runs/*/*/"$task"/seed_*/done.json 2> /dev/null | wc -l)
+  if [ "$task" != "${TASKS[-1]}" ] && [ "$done_runs" -ge $((4 * SEEDS)) ]; then
+    # Finished in an earlier sitting: the next task's sweep rewrites the cumulative outputs with it, so running
+    # the sweep for this task alone would only commit a CSV that lacks the later tasks.
+    continue
+  fi
   OMP_NUM_THREADS=1 nice -n 10 python -m sb3_symvd.experiments run --experiment distillation \
     --preset cpu_lightweight --tasks "${finished[@]}" --seeds "$SEEDS" --workers "$WORKERS" --display plain \
     --out "$OUT"
