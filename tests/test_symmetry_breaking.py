@@ -7,10 +7,13 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 
 from sb3_symvd import SymVDSAC
 from sb3_symvd.symmetry import BULLETARM_LAYOUT, C4
 from sb3_symvd.teachers import (
+    MaskedTeacher,
+    OrbitAveragedTeacher,
     PlannerTeacher,
     PolicyTeacher,
     WorldBiasTeacher,
@@ -21,6 +24,7 @@ from sb3_symvd.teachers import (
 from sb3_symvd.teachers.__main__ import main as teachers_main
 
 ENV_ID = "symvd/BlockReaching-v0"
+WORLD_MOVE = np.array([0.3, 0.5, 0.0, 0.0, 0.0], dtype=np.float32)  # p = 0.3, dx = 0.5 in the world frame
 TINY = dict(obs_size=16, max_episode_steps=3)
 
 
@@ -63,8 +67,8 @@ def test_a_world_bias_is_exactly_the_breaking_part(equivariant_model, states):
 
 
 def test_a_constant_world_frame_move_is_all_breaking(states):
-    def constant(observations):  # dx = 0.5 in the world frame whatever the scene; p = 0.3
-        return np.tile(np.array([0.3, 0.5, 0.0, 0.0, 0.0], dtype=np.float32), (len(observations), 1))
+    def constant(observations):  # the same world-frame move whatever the scene
+        return np.tile(WORLD_MOVE, (len(observations), 1))
 
     shares = symmetry_breaking(PolicyTeacher(constant), states, C4)
     assert shares["planar"] == pytest.approx(1.0) and shares["dx"] == pytest.approx(1.0)
@@ -85,3 +89,55 @@ def test_cli_measures_a_saved_policy(equivariant_model, tmp_path, capsys):
     record = json.loads((tmp_path / "shares.json").read_text())
     assert record["group"] == "C4" and record["n_episodes"] == 2 and record["n_states"] >= 2
     assert max(record["shares"].values()) < 1e-8
+
+
+@pytest.fixture(scope="module")
+def plain_teacher():
+    """An untrained plain-CNN SAC actor: not equivariant (its planar share is far from 0)."""
+    from stable_baselines3 import SAC
+
+    from sb3_symvd.common.torch_layers import PlainCnnExtractor
+
+    kwargs = dict(features_extractor_class=PlainCnnExtractor)
+    return PolicyTeacher(SAC("CnnPolicy", gym.make(ENV_ID, **TINY), seed=0, buffer_size=10, policy_kwargs=kwargs))
+
+
+def test_the_orbit_averaged_teacher_is_exactly_equivariant(plain_teacher, states):
+    orbit_teacher = OrbitAveragedTeacher(plain_teacher)
+    assert symmetry_breaking(plain_teacher, states)["planar"] > 0.01  # there is something to remove
+    own = orbit_teacher.act_on_observations(states)
+    for g in C4.elements:
+        turned = C4.transform_image(th.as_tensor(states), g).numpy()
+        np.testing.assert_allclose(orbit_teacher.act_on_observations(turned), C4.transform_action(own, g), atol=1e-6)
+    planar_only = OrbitAveragedTeacher(plain_teacher, keep_own=C4.invariant_mask()).act_on_observations(states)
+    raw = plain_teacher.act_on_observations(states)
+    np.testing.assert_array_equal(planar_only[:, [0, 3, 4]], raw[:, [0, 3, 4]])  # the teacher's own p, dz, dtheta
+    np.testing.assert_allclose(planar_only[:, [1, 2]], own[:, [1, 2]], atol=1e-7)  # the orbit-averaged planar move
+
+
+def test_the_orbit_average_keeps_an_equivariant_teacher_and_drops_a_world_bias(equivariant_model, states):
+    base = PolicyTeacher(equivariant_model)
+    own = base.act_on_observations(states)
+    np.testing.assert_allclose(OrbitAveragedTeacher(base).act_on_observations(states), own, atol=1e-6)
+    biased = WorldBiasTeacher(base, [0.05, -0.02])
+    np.testing.assert_allclose(OrbitAveragedTeacher(biased).act_on_observations(states), own, atol=1e-6)
+    constant = OrbitAveragedTeacher(PolicyTeacher(lambda obs: np.tile(WORLD_MOVE, (len(obs), 1))))
+    np.testing.assert_allclose(constant.act_on_observations(states[:2]), [[0.3, 0, 0, 0, 0]] * 2, atol=1e-7)
+
+
+def test_the_orbit_averaged_teacher_refuses_a_state_teacher():
+    with pytest.raises(ValueError, match="acts on observations.*privileged state"):
+        OrbitAveragedTeacher(PlannerTeacher())
+
+
+def test_the_masked_teacher_keeps_the_mask_and_fills_the_rest(plain_teacher, states):
+    masked = MaskedTeacher(plain_teacher, C4.invariant_mask(), fill=0.25)
+    own, kept = plain_teacher.act_on_observations(states), masked.act_on_observations(states)
+    np.testing.assert_array_equal(kept[:, [0, 3, 4]], own[:, [0, 3, 4]])  # p, dz, dtheta: C4's invariant mask
+    assert np.all(kept[:, [1, 2]] == 0.25)
+    env = make_seeded_vec_env(ENV_ID, n_envs=2, seed=7, env_kwargs=TINY)  # in a rollout, through act
+    obs = env.reset()
+    np.testing.assert_array_equal(MaskedTeacher(PlannerTeacher(), [1, 0, 0, 1, 1]).act(env, obs)[:, 1:3], 0.0)
+    env.close()
+    with pytest.raises(ValueError, match=r"expected \(n, 4\)"):
+        MaskedTeacher(plain_teacher, [1, 0, 0, 1]).act_on_observations(states)

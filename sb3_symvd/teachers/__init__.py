@@ -5,7 +5,13 @@ from sb3_symvd.teachers.evaluation import evaluate_teacher, make_seeded_vec_env
 from sb3_symvd.teachers.imperfect import ImperfectTeacher, calibrate
 from sb3_symvd.teachers.policy import PolicyTeacher
 from sb3_symvd.teachers.registry import TEACHER_KINDS, make_teacher, parse_teacher_spec
-from sb3_symvd.teachers.symmetry_breaking import symmetry_breaking, teacher_states
+from sb3_symvd.teachers.symmetry_breaking import (
+    MaskedTeacher,
+    OrbitAveragedTeacher,
+    orbit_actions,
+    symmetry_breaking,
+    teacher_states,
+)
 from sb3_symvd.teachers.vla import ActServer, OpenVLAInProcess, VLAClient, VLATeacher
 from sb3_symvd.teachers.vla_mapping import VLAActionMapping
 from sb3_symvd.teachers.world_bias import WorldBiasTeacher
@@ -14,7 +20,9 @@ __all__ = [
     "TEACHER_KINDS",
     "ActServer",
     "ImperfectTeacher",
+    "MaskedTeacher",
     "OpenVLAInProcess",
+    "OrbitAveragedTeacher",
     "PlannerTeacher",
     "PolicyTeacher",
     "Teacher",
@@ -26,6 +34,7 @@ __all__ = [
     "evaluate_teacher",
     "make_seeded_vec_env",
     "make_teacher",
+    "orbit_actions",
     "parse_teacher_spec",
     "symmetry_breaking",
     "teacher_states",
