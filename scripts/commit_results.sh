@@ -13,8 +13,11 @@ for done in $(git ls-files --others --exclude-standard "$out_dir" | grep '/done\
   run=$(dirname "$done")
   outputs+=("$run/spec.json" "$run/progress.csv" "$run/done.json")
 done
+[ "${#outputs[@]}" -gt 0 ] || exit 0  # nothing finished and no outputs: nothing to commit
 for attempt in 1 2 3 4 5; do
-  git add "${outputs[@]}" && git commit -q -m "$message" -- "${outputs[@]}" && exit 0
+  git add "${outputs[@]}" || { sleep 10; continue; }
+  git diff --cached --quiet -- "${outputs[@]}" && exit 0  # unchanged since the last commit
+  git commit -q -m "$message" -- "${outputs[@]}" && exit 0
   sleep 10
 done
 echo "could not commit ${outputs[*]}" >&2

@@ -107,12 +107,12 @@ def toy_vec_env(n_envs: int = 2) -> DummyVecEnv:
     return env
 
 
-def orbit_model(teacher, **kwargs) -> SymVDSAC:
+def orbit_model(teacher, distill: str = "orbit", **kwargs) -> SymVDSAC:
     return SymVDSAC(
         "EquiCnnPolicy",
         toy_vec_env(),
         teacher=teacher,
-        distill="orbit",
+        distill=distill,
         n_demo_episodes=1,
         batch_size=8,
         buffer_size=200,
@@ -148,6 +148,21 @@ def test_learn_stores_the_orbit_average_from_one_batched_call_per_step():
             np.testing.assert_allclose(buffer.actions[row], raw, atol=1e-6)
 
 
+def test_orbit_planar_averages_the_planar_move_and_keeps_the_teachers_own_invariant_components():
+    policy = CountingPolicy(generic_teacher)  # no symmetry: its own p, dz, dtheta differ from their orbit average
+    model = orbit_model(PolicyTeacher(policy), distill="orbit_planar")
+    model.learn(3)
+    group, n_envs, buffer = model.policy.symmetry_group, model.n_envs, model.replay_buffer
+    assert model._mask.tolist() == [1.0] * 5
+    planar, invariant = [DX, DY], np.flatnonzero(group.invariant_mask())
+    for row, batch in enumerate(policy.batches):
+        states = batch[:n_envs]
+        own, target = generic_teacher(states), np.clip(orbit_target(group, generic_teacher, states), -1, 1)
+        assert not np.allclose(own[:, invariant], target[:, invariant], atol=1e-3)
+        np.testing.assert_allclose(buffer.teacher_actions[row][:, invariant], own[:, invariant], atol=1e-6)
+        np.testing.assert_allclose(buffer.teacher_actions[row][:, planar], target[:, planar], atol=1e-6)
+
+
 def test_an_sb3_model_teaches_with_orbit_labels():
     sb3_teacher = SAC("MlpPolicy", toy_vec_env(), policy_kwargs=dict(net_arch=[8]), buffer_size=1, seed=0)
     teacher = PolicyTeacher(sb3_teacher)
@@ -166,8 +181,9 @@ def test_an_sb3_model_teaches_with_orbit_labels():
     ids=["planner", "vla"],
 )
 def test_teachers_that_read_the_env_are_refused(teacher, reason):
-    with pytest.raises(ValueError, match=f"distill='orbit' queries the teacher .*{reason}"):
-        orbit_model(teacher)
+    for distill in ("orbit", "orbit_planar"):
+        with pytest.raises(ValueError, match=f"distill='{distill}' queries the teacher .*{reason}"):
+            orbit_model(teacher, distill=distill)
     with pytest.raises(NotImplementedError, match=reason):
         teacher.act_on_observations(np.zeros((1, 2, SIDE, SIDE), dtype=np.float32))
 

@@ -107,18 +107,19 @@ def test_bad_teachers_and_layouts_are_refused():
 
 
 def test_the_orbit_experiment_shares_the_seven_task_runs():
-    """orbit, symvd and naive_equi: the same equivariant student; the symmetric and naive arms with the learned
-    teacher are the very runs of the seven-task sweep (same identity, so a copied finished run is reused)."""
-    assert get_experiment("orbit") == ("orbit", "symvd", "naive_equi")
+    """orbit, orbit_planar, symvd and naive_equi: the same equivariant student; the symmetric and naive arms with
+    the learned teacher are the very runs of the seven-task sweep (same identity, so a copied finished run is
+    reused)."""
+    assert get_experiment("orbit") == ("orbit", "orbit_planar", "symvd", "naive_equi")
     configurations = [get_configuration(name) for name in get_experiment("orbit")]
     assert {c.policy for c in configurations} == {"EquiCnnPolicy"} and {c.lambda_schedule for c in configurations} == {
         "pd"
     }
-    assert [c.distill for c in configurations] == ["orbit", "symmetric", "naive"]
+    assert [c.distill for c in configurations] == ["orbit", "orbit_planar", "symmetric", "naive"]
     preset = get_preset("cpu_lightweight")
     orbit = plan_runs("orbit", ["block_reaching"], [0], preset, "a")
     seven = {s.config: s for s in plan_runs("distillation", ["block_reaching"], [0], preset, "b")}
-    for spec in orbit[1:]:
+    for spec in orbit[2:]:
         assert _identity(spec.to_json()) == _identity(seven[spec.config].to_json())
 
 

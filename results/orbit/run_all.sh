@@ -2,8 +2,9 @@
 # The orbit experiment (issue 15): orbit vs symmetric vs naive distillation into the same equivariant student
 # (experiment `orbit`), block reaching, 3 seeds, one run at a time, arm by arm, seed by seed:
 #   world_bias/   preset cpu_lightweight_world_bias: the learned teacher + a constant world-frame drift, all three arms
-#   lightweight/  preset cpu_lightweight: the orbit arm only; symvd and naive_equi are the seven-task sweep's runs,
+#   lightweight/  preset cpu_lightweight: the orbit arms only; symvd and naive_equi are the seven-task sweep's runs,
 #                 imported by collect.py (identical specs), never re-run here
+# The arms are orbit (every component averaged), orbit_planar (only the planar move), symvd and naive_equi.
 # Resumable (finished runs are skipped); after each seed the CSVs, figures and tables are collected and committed.
 #
 #   nohup results/orbit/run_all.sh > /tmp/orbit.log 2>&1 &      (from the repository root)
@@ -14,17 +15,13 @@ run() {  # preset, out, extra arguments
   OMP_NUM_THREADS=1 python -m sb3_symvd.experiments run --experiment orbit --preset "$1" --tasks $TASKS \
     --first-seed "$seed" --seeds 1 --workers 1 --display plain --out "results/orbit/$2" "${@:3}" || exit $?
 }
-collect_and_commit() {  # what finished so far: CSVs, figures and tables of both arms, committed
+collect_and_commit() {  # what finished so far: CSVs, figures and tables of both arms, and the finished runs' markers
   python results/orbit/collect.py --tasks $TASKS --seeds 3 || exit $?
   files=$(git ls-files --others --modified --exclude-standard results/orbit | grep -E '\.(csv|md|png)$')
-  [ -n "$files" ] || return 0
-  for attempt in 1 2 3 4 5; do
-    git add $files && git commit -m "results/orbit: $1 finished (cumulative CSVs)" -- $files && return 0
-    sleep 10  # another helper's commit holds the index lock
-  done
+  scripts/commit_results.sh "results/orbit: $1 finished (cumulative CSVs, run markers)" results/orbit $files
 }
-for seed in 0 1 2; do  # first the lightweight arm: its symmetric and naive runs exist, 3 orbit runs complete it
-  run cpu_lightweight lightweight --configs orbit
+for seed in 0 1 2; do  # first the lightweight arm: its symmetric and naive runs exist, the orbit ones complete it
+  run cpu_lightweight lightweight --configs orbit orbit_planar
   collect_and_commit "$TASKS seed $seed, lightweight orbit arm"
 done
 for seed in 0 1 2; do

@@ -158,7 +158,8 @@ class TeachingMixin:
         each ``(n_envs, d)``. The label is the action itself; with an :meth:`_orbit_group` it is the orbit target
         ``a_bar(s)`` (:meth:`~sb3_symvd.symmetry.SymmetryGroup.orbit_average`) of one batched
         ``act_on_observations`` call on the ``|G| * n_envs`` transformed observations, whose identity rows are the
-        actions (the teacher still acts as itself in demonstrations)."""
+        actions (the teacher still acts as itself in demonstrations), on all components but those of
+        :meth:`_orbit_keeps_own`."""
         assert self.teacher is not None and self.env is not None
         group = self._orbit_group()
         if group is None:
@@ -170,10 +171,17 @@ class TeachingMixin:
         actions = actions.reshape(group.order, self.n_envs, -1)
         assert isinstance(self.action_space, spaces.Box)
         # the box need not be invariant under the group (C8 turns a corner out of it)
-        return actions[0], np.clip(group.orbit_average(actions), self.action_space.low, self.action_space.high)
+        labels = np.clip(group.orbit_average(actions), self.action_space.low, self.action_space.high)
+        keep_own = self._orbit_keeps_own(group)
+        return actions[0], labels if keep_own is None else np.where(keep_own, actions[0], labels)
 
     def _orbit_group(self) -> SymmetryGroup | None:
         """The group whose orbit average labels the transitions; ``None``: the teacher's own actions."""
+        return None
+
+    def _orbit_keeps_own(self, group: SymmetryGroup) -> np.ndarray | None:
+        """Flags ``(d,)`` of the components whose label stays the teacher's own action under :meth:`_orbit_group`;
+        ``None``: every component takes the orbit target."""
         return None
 
     def _checked_teacher_actions(self, actions: np.ndarray, n_rows: int) -> np.ndarray:

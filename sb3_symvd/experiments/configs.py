@@ -23,8 +23,9 @@ class Configuration:
 
     :param label: the name used in the paper's legends.
     :param policy: SB3 policy alias (``"CnnPolicy"`` or ``"EquiCnnPolicy"``).
-    :param distill: ``"none"``, ``"naive"`` (all action dims), ``"symmetric"`` (invariant dims only) or ``"orbit"``
-        (all action dims of the teacher's orbit average).
+    :param distill: ``"none"``, ``"naive"`` (all action dims), ``"symmetric"`` (invariant dims only), ``"orbit"``
+        (all action dims of the teacher's orbit average) or ``"orbit_planar"`` (the orbit average on the planar
+        dims, the teacher's own action on the invariant ones).
     :param lambda_schedule: ``"pd"`` (adaptive, eq. adaptive) or ``"constant"`` (lambda = lambda_init).
     """
 
@@ -48,6 +49,7 @@ CONFIGURATIONS: dict[str, Configuration] = {
     "naive_equi": Configuration("NaiveDistill+Equi", "EquiCnnPolicy", "naive", "pd"),
     "naive_constant": Configuration("NaiveDistill+NonEqui, constant lambda=1", "CnnPolicy", "naive", "constant"),
     "orbit": Configuration("OrbitDistill+Equi", "EquiCnnPolicy", "orbit", "pd"),
+    "orbit_planar": Configuration("OrbitPlanarDistill+Equi", "EquiCnnPolicy", "orbit_planar", "pd"),
 }
 
 #: One figure of the paper each: which configurations it compares.
@@ -60,7 +62,7 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     "teacher_bias": ("naive", "naive_equi", "symvd"),
     # issue 15 (not in the paper): the three losses into the same equivariant student, with the learned teachers
     # (preset cpu_lightweight) and with them biased in the world frame (cpu_lightweight_world_bias)
-    "orbit": ("orbit", "symvd", "naive_equi"),
+    "orbit": ("orbit", "orbit_planar", "symvd", "naive_equi"),
 }
 
 #: Task name -> Gymnasium id, paper teacher reward (Appendix table): views of ``sb3_symvd.envs.TASK_TABLE``.

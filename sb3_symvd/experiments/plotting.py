@@ -27,6 +27,7 @@ REQUIRED = ("config", "task", "seed", "step", "eval_reward")
 COLORS = {"sac": "tab:gray", "naive": "tab:blue", "symvd": "tab:red", "naive_equi": "tab:green"}
 COLORS["naive_constant"] = "tab:purple"
 COLORS["orbit"] = "tab:orange"
+COLORS["orbit_planar"] = "tab:brown"
 #: Task panels per row of :func:`plot_curves`: seven tasks make two rows of four, the legend in the eighth cell.
 PANELS_PER_ROW = 4
 

@@ -31,7 +31,9 @@ from sb3_symvd.symvd_sac.lambda_controller import (
 )
 from sb3_symvd.symvd_sac.policies import POLICY_ALIASES
 
-DISTILL_MODES = ("symmetric", "naive", "orbit", "none")
+DISTILL_MODES = ("symmetric", "naive", "orbit", "orbit_planar", "none")
+#: The modes that label each transition with the teacher's orbit over ``policy.symmetry_group``.
+ORBIT_MODES = ("orbit", "orbit_planar")
 
 
 class SymVDSAC(TeachingMixin, DistilledSAC):
@@ -46,8 +48,13 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     a_T(L_g s)`` over ``policy.symmetry_group`` (:meth:`~sb3_symvd.symmetry.SymmetryGroup.orbit_average`), stored
     instead of ``a_T(s)``: the teacher's equivariant part on every dim, its symmetry-breaking part removed. It needs a
     teacher that acts on observations (``Teacher.acts_on_observations``: ``PolicyTeacher`` of an SB3 / DrQ-fD /
-    TD3+BC model), queried once per step on the ``|G|`` transformed observations. Critic and entropy updates are
-    SAC's.
+    TD3+BC model), queried once per step on the ``|G|`` transformed observations. ``"orbit_planar"``: the same, but
+    only the components the group moves (C4: the planar ``dx, dy``) take the orbit target; the invariant ones keep
+    the teacher's own ``a_T(s)``, as under ``"symmetric"``. Why: averaging an invariant component over ``L_g s``
+    mixes in the teacher's answers on turned scenes it never saw, and for the gripper command that destroys the
+    teacher (its C4 orbit average scores 0.00-0.04 on pulling, drawer and stacking against 0.32-0.60 for the
+    teacher and 0.24-0.44 with only the planar move averaged: ``results/teachers/what_the_losses_keep.py``).
+    Critic and entropy updates are SAC's.
 
     The teacher (:class:`~sb3_symvd.common.teaching.TeachingMixin`) is queried once per transition at collection
     time on the env's current state and its action is stored, scaled with ``policy.scale_action``, in a
@@ -66,7 +73,7 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         (``sb3_symvd.envs.TASK_TABLE``: its calibrated teacher, else its imperfect planner), or no teacher on other
         envs (one warning). A spec is saved with the model and resolved again by ``load``; an instance is not (pass
         ``teacher=`` to ``load``).
-    :param distill: ``"symmetric"``, ``"naive"``, ``"orbit"`` or ``"none"``.
+    :param distill: ``"symmetric"``, ``"naive"``, ``"orbit"``, ``"orbit_planar"`` or ``"none"``.
     :param distill_mask: explicit per-dim mask (list of 0/1) overriding the group's invariant mask; only with
         ``distill="symmetric"`` (an error otherwise).
     :param lambda_schedule: ``"pd"`` (the PD controller) or ``"constant"`` (``lambda = lambda_init``).
@@ -210,36 +217,41 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     # ------------------------------------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
         super()._setup_model()
-        if self.teacher is not None and self.distill == "orbit":
+        if self.teacher is not None and self.distill in ORBIT_MODES:
             self._check_orbit_teacher()
         self._mask = None if self.teacher is None else th.as_tensor(self._resolve_mask(), device=self.device)
 
     def _check_orbit_teacher(self) -> None:
-        """``distill="orbit"`` needs a group, image observations to transform and a teacher that acts on them."""
+        """The orbit modes need a group, image observations to transform and a teacher that acts on them."""
         assert self.teacher is not None
         if getattr(self.policy, "symmetry_group", None) is None:
             raise ValueError(
-                f"distill='orbit' averages the teacher over a symmetry group, but {type(self.policy).__name__} has "
-                "no `symmetry_group`: use policy='EquiCnnPolicy'"
+                f"distill={self.distill!r} averages the teacher over a symmetry group, but "
+                f"{type(self.policy).__name__} has no `symmetry_group`: use policy='EquiCnnPolicy'"
             )
         if not isinstance(self.observation_space, spaces.Box) or len(self.observation_space.shape) < 2:
-            raise ValueError(f"distill='orbit' transforms image observations (..., H, W), got {self.observation_space}")
+            raise ValueError(
+                f"distill={self.distill!r} transforms image observations (..., H, W), got {self.observation_space}"
+            )
         if not self.teacher.acts_on_observations:
             raise ValueError(
-                f"distill='orbit' queries the teacher on the transformed observations L_g s, but {self.teacher!r} "
-                f"reads {self.teacher.reads}. Use a teacher that acts on the student's observation (PolicyTeacher of "
-                "an SB3, DrQ-fD or TD3+BC model), or distill='symmetric'"
+                f"distill={self.distill!r} queries the teacher on the transformed observations L_g s, but "
+                f"{self.teacher!r} reads {self.teacher.reads}. Use a teacher that acts on the student's observation "
+                "(PolicyTeacher of an SB3, DrQ-fD or TD3+BC model), or distill='symmetric'"
             )
 
     def _orbit_group(self) -> SymmetryGroup | None:
-        return self.policy.symmetry_group if self.distill == "orbit" else None
+        return self.policy.symmetry_group if self.distill in ORBIT_MODES else None
+
+    def _orbit_keeps_own(self, group: SymmetryGroup) -> np.ndarray | None:
+        return group.invariant_mask().astype(bool) if self.distill == "orbit_planar" else None
 
     def _resolve_mask(self) -> np.ndarray:
-        """The per-dim distillation mask ``m``, float32 (ones for naive and orbit, zeros for none)."""
+        """The per-dim distillation mask ``m``, float32 (ones for naive and the orbit modes, zeros for none)."""
         action_dim = int(np.prod(self.action_space.shape))
         if self.distill == "none":
             return np.zeros(action_dim, dtype=np.float32)
-        if self.distill in ("naive", "orbit"):
+        if self.distill in ("naive", *ORBIT_MODES):
             return np.ones(action_dim, dtype=np.float32)
         if self.distill_mask is not None:
             mask = np.asarray(self.distill_mask, dtype=np.float32)
