@@ -40,7 +40,7 @@ class OrbitProbe(WorldBiasTeacher):
             .any(axis=(0, 2))
         )
         unbiased = self.group.orbit_average(base.reshape(self.group.order, len(observations), -1))
-        biased = self.group.orbit_average(self.biased(base).reshape(self.group.order, len(observations), -1))
+        biased = self.group.orbit_average(self.transform(base).reshape(self.group.order, len(observations), -1))
         planar = list(self.layout.planar)
         self.residual.extend(np.linalg.norm(biased[:, planar] - unbiased[:, planar], axis=1))
         return super().act(env, observations)

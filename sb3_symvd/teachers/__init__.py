@@ -1,6 +1,6 @@
 """Teachers: anything that labels states with actions (planners, learned policies, VLAs)."""
 
-from sb3_symvd.teachers.base import PlannerTeacher, Teacher
+from sb3_symvd.teachers.base import ActionTransformTeacher, PlannerTeacher, Teacher
 from sb3_symvd.teachers.evaluation import evaluate_teacher, make_seeded_vec_env
 from sb3_symvd.teachers.imperfect import ImperfectTeacher, calibrate
 from sb3_symvd.teachers.policy import PolicyTeacher
@@ -18,6 +18,7 @@ from sb3_symvd.teachers.world_bias import WorldBiasTeacher
 
 __all__ = [
     "TEACHER_KINDS",
+    "ActionTransformTeacher",
     "ActServer",
     "ImperfectTeacher",
     "MaskedTeacher",

@@ -64,3 +64,36 @@ class PlannerTeacher(Teacher):
 
     def act(self, env: VecEnv, observations: np.ndarray) -> np.ndarray:
         return np.stack(env.env_method("planner_action")).astype(np.float32)
+
+
+class ActionTransformTeacher(Teacher):
+    """Another teacher's actions passed through :meth:`transform`: acts on observations when that teacher does, reads
+    what it reads, and is reset with it (``WorldBiasTeacher``, ``MaskedTeacher``)."""
+
+    def __init__(self, teacher: Teacher):
+        if not isinstance(teacher, Teacher):
+            raise TypeError(f"{type(self).__name__}: teacher must be a Teacher, got {type(teacher).__name__}")
+        self.teacher = teacher
+
+    @abstractmethod
+    def transform(self, actions: np.ndarray) -> np.ndarray:
+        """The wrapped teacher's actions ``(n, d)`` -> this teacher's, ``(n, d)`` float32."""
+
+    @property
+    def acts_on_observations(self) -> bool:  # type: ignore[override]
+        return self.teacher.acts_on_observations
+
+    @property
+    def reads(self) -> str:  # type: ignore[override]
+        return self.teacher.reads
+
+    def act(self, env: VecEnv, observations: np.ndarray) -> np.ndarray:
+        return self.transform(self.teacher.act(env, observations))
+
+    def act_on_observations(self, observations: np.ndarray) -> np.ndarray:
+        if not self.acts_on_observations:
+            return super().act_on_observations(observations)  # the base class's error, naming what it reads
+        return self.transform(self.teacher.act_on_observations(observations))
+
+    def reset(self, env_indices: np.ndarray) -> None:
+        self.teacher.reset(env_indices)

@@ -26,7 +26,7 @@ import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_symvd.symmetry import C4, SymmetryGroup
-from sb3_symvd.teachers.base import Teacher
+from sb3_symvd.teachers.base import ActionTransformTeacher, Teacher
 
 
 def teacher_states(teacher: Teacher, env: VecEnv, n_episodes: int) -> np.ndarray:
@@ -118,7 +118,7 @@ class OrbitAveragedTeacher(Teacher):
         self.teacher.reset(env_indices)
 
 
-class MaskedTeacher(Teacher):
+class MaskedTeacher(ActionTransformTeacher):
     """``teacher`` on the components where ``mask`` is 1 and ``fill`` on the others: what the symmetric loss
     distils (``mask = group.invariant_mask()``, C4: ``p, dz, dtheta``) with the dropped planar move held at
     ``fill`` (0: no planar move)."""
@@ -127,18 +127,11 @@ class MaskedTeacher(Teacher):
         self.mask = np.asarray(mask, dtype=bool)
         if self.mask.ndim != 1:
             raise ValueError(f"MaskedTeacher: mask must be one flag per action component, got shape {self.mask.shape}")
-        self.teacher, self.fill = teacher, float(fill)
+        super().__init__(teacher)
+        self.fill = float(fill)
         self.name = f"masked_{teacher.name}"
 
-    @property
-    def acts_on_observations(self) -> bool:  # type: ignore[override]
-        return self.teacher.acts_on_observations
-
-    @property
-    def reads(self) -> str:  # type: ignore[override]
-        return self.teacher.reads
-
-    def masked(self, actions: np.ndarray) -> np.ndarray:
+    def transform(self, actions: np.ndarray) -> np.ndarray:
         """``actions`` ``(n, d)`` with the components outside the mask set to ``fill``; float32."""
         actions = np.asarray(actions, dtype=np.float32)
         if actions.ndim != 2 or actions.shape[1] != len(self.mask):
@@ -146,12 +139,3 @@ class MaskedTeacher(Teacher):
                 f"{self.name}: actions of shape {actions.shape}, expected (n, {len(self.mask)}) for its mask"
             )
         return np.where(self.mask, actions, np.float32(self.fill))
-
-    def act(self, env: VecEnv, observations: np.ndarray) -> np.ndarray:
-        return self.masked(self.teacher.act(env, observations))
-
-    def act_on_observations(self, observations: np.ndarray) -> np.ndarray:
-        return self.masked(self.teacher.act_on_observations(observations))
-
-    def reset(self, env_indices: np.ndarray) -> None:
-        self.teacher.reset(env_indices)

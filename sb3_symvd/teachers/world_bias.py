@@ -14,13 +14,12 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_symvd.symmetry import BULLETARM_LAYOUT, ActionLayout
-from sb3_symvd.teachers.base import Teacher
+from sb3_symvd.teachers.base import ActionTransformTeacher, Teacher
 
 
-class WorldBiasTeacher(Teacher):
+class WorldBiasTeacher(ActionTransformTeacher):
     """``teacher`` with the constant world-frame planar bias ``bias`` added, clipped to ``[low, high]``.
 
     :param teacher: the teacher to bias.
@@ -39,27 +38,17 @@ class WorldBiasTeacher(Teacher):
         low: float = -1.0,
         high: float = 1.0,
     ):
-        if not isinstance(teacher, Teacher):
-            raise TypeError(f"WorldBiasTeacher: teacher must be a Teacher, got {type(teacher).__name__}")
+        super().__init__(teacher)
         self.bias = np.asarray(bias, dtype=np.float64)
         if self.bias.shape != (2,) or not np.all(np.isfinite(self.bias)):
             raise ValueError(f"WorldBiasTeacher: bias must be a finite planar vector (b_x, b_y), got {bias!r}")
         if not low < high:
             raise ValueError(f"WorldBiasTeacher: the action box needs low < high, got low={low}, high={high}")
-        self.teacher = teacher
         self.layout = BULLETARM_LAYOUT if layout is None else ActionLayout.from_dict(layout)
         self.low, self.high = float(low), float(high)
         self.name = f"world_bias_{teacher.name}"
 
-    @property
-    def acts_on_observations(self) -> bool:  # type: ignore[override]
-        return self.teacher.acts_on_observations
-
-    @property
-    def reads(self) -> str:  # type: ignore[override]
-        return self.teacher.reads
-
-    def biased(self, actions: np.ndarray) -> np.ndarray:
+    def transform(self, actions: np.ndarray) -> np.ndarray:
         """``actions`` ``(n, d)`` of the base teacher with the bias added to ``(dx, dy)`` and clipped; float32."""
         actions = np.array(actions, dtype=np.float64)
         if actions.ndim != 2 or actions.shape[1] != self.layout.dim:
@@ -69,17 +58,6 @@ class WorldBiasTeacher(Teacher):
             )
         actions[:, list(self.layout.planar)] += self.bias
         return np.clip(actions, self.low, self.high).astype(np.float32)
-
-    def act(self, env: VecEnv, observations: np.ndarray) -> np.ndarray:
-        return self.biased(self.teacher.act(env, observations))
-
-    def act_on_observations(self, observations: np.ndarray) -> np.ndarray:
-        if not self.acts_on_observations:
-            return super().act_on_observations(observations)  # the base class's error, naming what it reads
-        return self.biased(self.teacher.act_on_observations(observations))
-
-    def reset(self, env_indices: np.ndarray) -> None:
-        self.teacher.reset(env_indices)
 
     def __repr__(self) -> str:
         return f"WorldBiasTeacher({self.teacher!r}, bias={self.bias.tolist()})"
