@@ -240,11 +240,13 @@ class SymmetryGroup:
         """The group-averaging projector ``P = mean_g R_g``, shape ``(d, d)``."""
         return np.mean([self.action_matrix(g) for g in self.elements], axis=0)
 
-    def orbit_average(self, actions: np.ndarray) -> np.ndarray:
+    def orbit_average(self, actions: np.ndarray, keep_own: np.ndarray | None = None) -> np.ndarray:
         """The orbit target ``a_bar(s) = mean_g R_g^-1 a_g`` of ``actions`` ``(|G|, batch, d)``, row ``g`` being the
         teacher's action ``a_T(L_g s)`` on the transformed observation (:meth:`orbit_observations`, same element
         order); returns ``(batch, d)``. ``a_bar`` is equivariant, ``a_bar(L_h s) = R_h a_bar(s)``, and equals
-        ``a_T`` for an equivariant teacher; a world-frame constant bias ``b`` of the teacher becomes ``P b``."""
+        ``a_T`` for an equivariant teacher; a world-frame constant bias ``b`` of the teacher becomes ``P b``.
+        ``keep_own`` (flags ``(d,)``): where set, the identity row ``a_T(s)`` instead (``distill="orbit_planar"``
+        with ``invariant_mask()``: only the components the group moves are averaged)."""
         actions = np.asarray(actions)
         if actions.shape[0] != self.order or actions.shape[-1] != self.layout.dim:
             raise ValueError(
@@ -252,7 +254,8 @@ class SymmetryGroup:
                 f"of {self.name}), got {actions.shape}"
             )
         inverses = np.stack([np.linalg.inv(self.action_matrix(g)) for g in self.elements])
-        return (np.einsum("gij,gbj->bi", inverses, actions) / self.order).astype(actions.dtype)
+        average = (np.einsum("gij,gbj->bi", inverses, actions) / self.order).astype(actions.dtype)
+        return average if keep_own is None else np.where(np.asarray(keep_own, bool), actions[0], average)
 
     def invariant_mask(self) -> np.ndarray:
         """``m_i = 1`` iff ``(P a)_i = a_i`` for every ``a`` (row ``i`` of ``P`` is ``e_i``); float32 ``(d,)``."""

@@ -171,9 +171,8 @@ class TeachingMixin:
         actions = actions.reshape(group.order, self.n_envs, -1)
         assert isinstance(self.action_space, spaces.Box)
         # the box need not be invariant under the group (C8 turns a corner out of it)
-        labels = np.clip(group.orbit_average(actions), self.action_space.low, self.action_space.high)
-        keep_own = self._orbit_keeps_own(group)
-        return actions[0], labels if keep_own is None else np.where(keep_own, actions[0], labels)
+        labels = group.orbit_average(actions, keep_own=self._orbit_keeps_own(group))
+        return actions[0], np.clip(labels, self.action_space.low, self.action_space.high)
 
     def _orbit_group(self) -> SymmetryGroup | None:
         """The group whose orbit average labels the transitions; ``None``: the teacher's own actions."""

@@ -111,7 +111,7 @@ class OrbitAveragedTeacher(Teacher):
 
     def act_on_observations(self, observations: np.ndarray) -> np.ndarray:
         actions = orbit_actions(self.teacher, observations, self.group)
-        target = np.where(self.keep_own, actions[0], self.group.orbit_average(actions))
+        target = self.group.orbit_average(actions, keep_own=self.keep_own)
         return np.clip(target, self.low, self.high).astype(np.float32)
 
     def reset(self, env_indices: np.ndarray) -> None:
