@@ -15,6 +15,8 @@ import dataclasses
 import shutil
 from pathlib import Path
 
+import pandas as pd
+
 from sb3_symvd.experiments import collect, get_preset, plan_runs
 from sb3_symvd.experiments.cli import write_figures
 from sb3_symvd.experiments.plotting import plot_curves
@@ -61,8 +63,6 @@ def main() -> None:
             write_figures(frame, ROOT / arm / "orbit", title=f"orbit experiment, {teacher}")
             frames[teacher] = frame.assign(task=frame["task"] + f" ({teacher})")
     if frames:
-        import pandas as pd
-
         plot_curves(
             pd.concat(frames.values(), ignore_index=True), ROOT / "orbit.png", title="orbit vs symmetric vs naive"
         )
