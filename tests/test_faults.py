@@ -20,7 +20,7 @@ import pytest
 import yaml
 from toy_env import ToyReachGraspEnv
 
-from sb3_symvd.experiments import get_preset, plan_runs, sweep
+from sb3_symvd.experiments import get_preset, plan_runs, runs, sweep
 from sb3_symvd.experiments.locks import RunLock, RunLocked, holder, is_alive, this_process
 
 TESTS = Path(__file__).resolve().parent
@@ -173,6 +173,23 @@ def test_a_run_written_by_a_live_process_is_skipped_and_a_dead_owner_is_taken_ov
     report = sweep([spec], workers=1, log=lambda _: None)  # the owner is dead: its lock is taken over
     assert report.completed == [spec.name] and not spec.lock_path.exists()
 
+
+
+def test_a_queued_run_that_another_sweep_finished_meanwhile_is_not_redone(tmp_path):
+    """Two sweeps on one --out folder: the second queued the run while it was unfinished, the first then finished
+    it; the second's worker must return the stored result instead of wiping and re-running it."""
+    (spec,) = tiny_specs(tmp_path, "toy_env:ToyReachGraspEnv")
+    spec.path.mkdir(parents=True)
+    (spec.path / "spec.json").write_text(json.dumps(spec.to_json(), default=str))
+    (spec.path / "progress.csv").write_text("written by the other sweep\n")
+    stored = {"name": spec.name, "final_eval_reward": 0.6, "cpu_seconds": 1.0}
+    (spec.path / "done.json").write_text(json.dumps(stored))
+
+    report = sweep([spec], workers=1, backend="serial", log=lambda _: None)
+    assert report.skipped == [spec.name]  # planned after the other sweep finished: skipped as before
+    assert runs.run_one(spec) == stored  # queued before it finished: the worker finds it done under the lock
+    assert (spec.path / "progress.csv").read_text() == "written by the other sweep\n"
+    assert json.loads((spec.path / "done.json").read_text()) == stored and not spec.lock_path.exists()
 
 # --------------------------------------------------------------------------------------- Optuna (points 2 and 3)
 def zoo_config(tmp_path: Path, **overrides) -> Path:

@@ -245,8 +245,14 @@ FINAL_EVAL_SEED_OFFSET = 20_000
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
     """Train and evaluate one run; returns (and writes to ``done.json``) its summary. Raises on any failure, and
-    :class:`~sb3_symvd.experiments.locks.RunLocked` when another live process is writing the run."""
+    :class:`~sb3_symvd.experiments.locks.RunLocked` when another live process is writing the run.
+
+    A run that another process finished after this one's sweep queued it is not redone: its stored summary is
+    returned. Without this check, two sweeps sharing an ``--out`` folder re-ran (and, starting from scratch, deleted)
+    each other's finished runs whenever one queued a run that the other then finished."""
     with RunLock(spec.lock_path):
+        if spec.is_done():
+            return json.loads((spec.path / "done.json").read_text())
         return _run_locked(spec)
 
 
