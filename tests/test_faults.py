@@ -174,7 +174,6 @@ def test_a_run_written_by_a_live_process_is_skipped_and_a_dead_owner_is_taken_ov
     assert report.completed == [spec.name] and not spec.lock_path.exists()
 
 
-
 def test_a_queued_run_that_another_sweep_finished_meanwhile_is_not_redone(tmp_path):
     """Two sweeps on one --out folder: the second queued the run while it was unfinished, the first then finished
     it; the second's worker must return the stored result instead of wiping and re-running it."""
@@ -190,6 +189,7 @@ def test_a_queued_run_that_another_sweep_finished_meanwhile_is_not_redone(tmp_pa
     assert runs.run_one(spec) == stored  # queued before it finished: the worker finds it done under the lock
     assert (spec.path / "progress.csv").read_text() == "written by the other sweep\n"
     assert json.loads((spec.path / "done.json").read_text()) == stored and not spec.lock_path.exists()
+
 
 # --------------------------------------------------------------------------------------- Optuna (points 2 and 3)
 def zoo_config(tmp_path: Path, **overrides) -> Path:
