@@ -347,6 +347,77 @@ class TeacherLabelled:
             setattr(self, name, new_row(getattr(self, name)))
 
 
+class EpisodeRecorder:
+    """Stands in for a teacher-labelled buffer while demonstrations are filtered: SB3's ``_store_transition`` adds
+    to it as to the buffer, and it keeps each env's transitions per finished episode (``episodes``, in the order
+    they ended); :meth:`write_to` then stores the chosen ones in the real buffer.
+
+    The episodes written are dealt, whole and in order, to the buffer's env columns (each to the shortest column) and
+    written row by row through the buffer's own ``add``, so every column is a sequence of episodes. The columns are
+    cut to the shortest one's length (a row holds one transition per env): the cut episodes keep their first
+    transitions, which end as time-limit truncations (``end_segments``).
+    """
+
+    def __init__(self, n_envs: int):
+        self.n_envs = n_envs
+        self._running: list[list[tuple[Any, ...]]] = [[] for _ in range(n_envs)]
+        self.episodes: list[list[tuple[Any, ...]]] = []  # finished, in the order they ended
+        self._staged: np.ndarray | None = None
+
+    def stage_labels(self, teacher_actions: np.ndarray | None, is_demo: bool = False) -> None:
+        self._staged = teacher_actions
+
+    def add(
+        self,
+        obs: Any,
+        next_obs: Any,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Record one vector step: per env ``(obs, next_obs, action, reward, done, info, label)``."""
+        labels = self._staged
+        self._staged = None
+        for idx in range(self.n_envs):
+            row = _map_arrays(obs, lambda a, i=idx: np.array(a[i]))
+            next_row = _map_arrays(next_obs, lambda a, i=idx: np.array(a[i]))
+            label = None if labels is None else np.array(labels[idx])
+            self._running[idx].append((row, next_row, action[idx], reward[idx], done[idx], infos[idx], label))
+            if done[idx]:
+                self.episodes.append(self._running[idx])
+                self._running[idx] = []
+
+    def write_to(self, buffer: TeacherLabelled, episodes: list[list[tuple[Any, ...]]]) -> int:
+        """Store ``episodes`` (some of :attr:`episodes`) in ``buffer`` as demonstrations; returns how many
+        transitions were stored (rows times ``n_envs``)."""
+        columns: list[list[tuple[Any, ...]]] = [[] for _ in range(self.n_envs)]
+        for episode in episodes:
+            min(columns, key=len).extend(episode)
+        rows = min(len(column) for column in columns)
+        for t in range(rows):
+            step = [column[t] for column in columns]
+            labels = None if step[0][6] is None else np.stack([s[6] for s in step])
+            buffer.stage_labels(labels, is_demo=True)
+            buffer.add(  # type: ignore[attr-defined]
+                _stack([s[0] for s in step]),
+                _stack([s[1] for s in step]),
+                np.stack([s[2] for s in step]),
+                np.stack([s[3] for s in step]),
+                np.stack([s[4] for s in step]),
+                [s[5] for s in step],
+            )
+        buffer.end_segments()
+        return rows * self.n_envs
+
+
+def _stack(values: list[Any]) -> Any:
+    """Per-env observations -> one ``(n_envs, ...)`` array (per key for Dict observations)."""
+    if isinstance(values[0], dict):
+        return {key: np.stack([v[key] for v in values]) for key in values[0]}
+    return np.stack(values)
+
+
 def _map_arrays(value: Any, fn: Callable[[np.ndarray], np.ndarray]) -> Any:
     """``fn`` applied to an array, or to each array of an observation dict."""
     return {key: fn(array) for key, array in value.items()} if isinstance(value, dict) else fn(value)

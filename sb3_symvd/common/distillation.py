@@ -8,7 +8,7 @@ Actions are in SB3's normalised [-1, 1] space; the teacher labels come from a te
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -26,7 +26,7 @@ def distillation_loss(student_actions: th.Tensor, teacher_actions: th.Tensor, ma
 
     :param student_actions: ``(batch, d)`` the student's deterministic actions in [-1, 1].
     :param teacher_actions: ``(batch, d)`` teacher actions in [-1, 1], NaN rows = unlabelled.
-    :param mask: ``(d,)`` 0/1 per action dim.
+    :param mask: ``(d,)`` 0/1 per action dim, or ``(batch, d)`` per row.
     :return: a scalar; 0 (with a graph) when no row is labelled.
     """
     labelled = th.isfinite(teacher_actions).all(dim=1)
@@ -55,6 +55,11 @@ class DistilledSAC(SAC):
     def _distillation_term(self) -> tuple[float, th.Tensor] | None:
         """``(w, m)`` for this ``train`` call: the weight and the ``(action_dim,)`` 0/1 mask; ``None``: plain SAC."""
         return None
+
+    def _batch_mask(self, mask: th.Tensor, replay_data: Any) -> th.Tensor:
+        """The mask of this batch's distillation term, ``(d,)`` or ``(batch, d)``: ``mask`` itself unless overridden
+        (e.g. another mask on the demonstration rows)."""
+        return mask
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """SAC's update; the actor loss adds ``w * L_dist``. The actor's distribution parameters are computed once
@@ -116,7 +121,8 @@ class DistilledSAC(SAC):
             actor_loss = sac_loss
             if term is not None:
                 weight, mask = term
-                dist_loss = distillation_loss(th.tanh(mean_actions), replay_data.teacher_actions, mask)
+                batch_mask = self._batch_mask(mask, replay_data)
+                dist_loss = distillation_loss(th.tanh(mean_actions), replay_data.teacher_actions, batch_mask)
                 actor_loss = sac_loss + weight * dist_loss
                 logs["dist"].append(dist_loss.item())
             logs["sac"].append(sac_loss.item())

@@ -36,11 +36,13 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import MaybeCallback, TrainFrequencyUnit
 
-from sb3_symvd.common.buffers import TeacherLabelled, TeacherReplayBuffer, teacher_buffer_class
+from sb3_symvd.common.buffers import EpisodeRecorder, TeacherLabelled, TeacherReplayBuffer, teacher_buffer_class
 from sb3_symvd.symmetry import SymmetryGroup
 from sb3_symvd.teachers.base import Teacher
 
 TeacherArg = Teacher | str | dict[str, Any] | None
+#: Which demonstration episodes are stored: every one (the paper), or those that end in success.
+DEMO_FILTERS = ("all", "success")
 
 logger = logging.getLogger(__name__)
 
@@ -68,10 +70,14 @@ class TeachingMixin:
     resolved), ``teacher_reward`` (mean return of the demonstrations), ``demos_collected``.
     """
 
-    def _init_teaching(self, teacher: TeacherArg, n_demo_episodes: int) -> None:
+    def _init_teaching(self, teacher: TeacherArg, n_demo_episodes: int, demo_filter: str = "all") -> None:
         """Set the teaching state (before SB3's ``__init__``, which may already call ``_setup_model``)."""
         if n_demo_episodes < 0:
             raise ValueError(f"n_demo_episodes must be >= 0, got {n_demo_episodes}")
+        if demo_filter not in DEMO_FILTERS:
+            raise ValueError(f"demo_filter must be one of {DEMO_FILTERS}, got {demo_filter!r}")
+        self.demo_filter = demo_filter
+        self.demo_episodes_stored: int | None = None  # with demo_filter="success": how many were kept
         self.teacher: Teacher | None = teacher if isinstance(teacher, Teacher) else None
         self.teacher_spec: str | dict[str, Any] | None = None if isinstance(teacher, Teacher) else teacher
         self.teacher_source: str | None = None if teacher is None else "argument"
@@ -227,7 +233,7 @@ class TeachingMixin:
     ) -> None:
         """SB3's storage, with the teacher label of the stored observation ``s_t``; resets the teacher's per-env
         state for the envs whose episode ended."""
-        if isinstance(replay_buffer, TeacherLabelled):
+        if isinstance(replay_buffer, TeacherLabelled | EpisodeRecorder):
             replay_buffer.stage_labels(self._pending_teacher_actions, is_demo=self._collecting_demos)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)  # type: ignore[misc]
         if self.teacher is not None and np.any(dones):
@@ -299,7 +305,10 @@ class TeachingMixin:
         """Store ``n_episodes`` teacher-acted episodes (``is_demo=True``) and measure ``teacher_reward``.
 
         Counts whole episodes; with several envs the episodes still running when the count is reached are stored
-        but not counted. A return is the sum of the env's original (un-normalised) rewards. Afterwards the
+        but not counted. A return is the sum of the env's original (un-normalised) rewards. With
+        ``demo_filter="success"`` only the counted episodes that end in success (``info["is_success"]``, else a
+        positive return) are stored (:class:`~sb3_symvd.common.buffers.EpisodeRecorder`); ``teacher_reward`` is
+        still the mean over all of them. Afterwards the
         buffer's segments are ended, the env and the teacher are reset, ``num_timesteps`` is untouched. Requires an
         env that was reset (``learn`` calls this itself).
         """
@@ -308,6 +317,8 @@ class TeachingMixin:
         running = np.zeros(env.num_envs)
         bar = _progress_bar(n_episodes, f"demonstrations of {self.teacher!r}") if progress_bar else None
         self._collecting_demos, self._demo_steps = True, 0
+        filtering = self.demo_filter != "all" and isinstance(self.replay_buffer, TeacherLabelled)
+        target = EpisodeRecorder(env.num_envs) if filtering else self.replay_buffer
         try:
             while len(returns) < n_episodes:
                 actions, buffer_actions = self._sample_action(0, None, env.num_envs)
@@ -315,7 +326,7 @@ class TeachingMixin:
                 vec_normalize = self._vec_normalize_env
                 running += rewards if vec_normalize is None else vec_normalize.get_original_reward()
                 self._demo_steps += env.num_envs
-                self._store_transition(self.replay_buffer, buffer_actions, new_obs, rewards, dones, infos)
+                self._store_transition(target, buffer_actions, new_obs, rewards, dones, infos)  # type: ignore[arg-type]
                 for idx in np.flatnonzero(dones):
                     returns.append(float(running[idx]))
                     running[idx] = 0.0
@@ -325,6 +336,8 @@ class TeachingMixin:
             self._collecting_demos = False
             if bar is not None:
                 bar.close()
+        if isinstance(target, EpisodeRecorder):
+            self._store_successful(target, n_episodes)
         self._restart_episodes()
         self.teacher_reward = float(np.mean(returns))
         self.demos_collected = True
@@ -336,6 +349,20 @@ class TeachingMixin:
                 f"episodes ({self._demo_steps} steps)"
             )
         return self.teacher_reward
+
+    def _store_successful(self, recorder: EpisodeRecorder, n_episodes: int) -> None:
+        """Store the recorded demonstration episodes (the first ``n_episodes`` to end) that end in success."""
+        assert isinstance(self.replay_buffer, TeacherLabelled)
+        counted = recorder.episodes[:n_episodes]
+        kept = [episode for episode in counted if _succeeded(episode)]
+        stored = recorder.write_to(self.replay_buffer, kept)
+        self.demo_episodes_stored = len(kept)
+        self.logger.record("rollout/demo_episodes_stored", self.demo_episodes_stored)
+        if self.verbose >= 1:
+            print(
+                f"demo_filter='success': stored {len(kept)} of {len(counted)} demonstration episodes "
+                f"({stored} transitions)"
+            )
 
     def _restart_episodes(self) -> None:
         """End the buffer's segments and reset the env and the teacher (fresh episodes for the student)."""
@@ -365,6 +392,15 @@ class TeachingMixin:
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "teacher", "_pending_teacher_actions"]  # type: ignore[misc]
+
+
+def _succeeded(episode: list[tuple[Any, ...]]) -> bool:
+    """Whether a recorded episode (``EpisodeRecorder`` transitions) ended in success: its last info's
+    ``is_success`` (the SB3 / rl-zoo3 convention), else a positive return."""
+    info = episode[-1][5]
+    if "is_success" in info:
+        return bool(info["is_success"])
+    return float(sum(step[3] for step in episode)) > 0.0
 
 
 def _env_name(env: Any) -> str:

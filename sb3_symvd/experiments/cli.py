@@ -6,6 +6,7 @@ Examples (one command per figure)::
     python -m sb3_symvd.experiments run --experiment adaptive --tasks block_reaching block_pulling --seeds 3
     python -m sb3_symvd.experiments generalisation --tasks block_reaching --seeds 3
     python -m sb3_symvd.experiments plot --results results/cpu/distillation.csv
+    python -m sb3_symvd.experiments evaluate results/reference_budget/runs/standard/symvd/block_pulling/seed_0
     # the seven tasks with the learned lightweight teachers (results/teachers), per-task budgets
     python -m sb3_symvd.experiments run --experiment distillation --preset cpu_lightweight --tasks all \
         --seeds 3 --workers 1 --out results/seven_task
@@ -44,6 +45,7 @@ from sb3_symvd.experiments.plotting import (
     plot_generalisation,
     results_table,
 )
+from sb3_symvd.experiments.runs import evaluate_run
 from sb3_symvd.experiments.sweep import BACKENDS, sweep
 from sb3_symvd.extras import import_optional
 
@@ -157,6 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=[1, 2, 3],
         help="quarter turns g of the unseen evaluation splits (env kwarg init_rotation)",
     )
+    evaluate = commands.add_parser(
+        "evaluate", formatter_class=HelpFormatter, help="evaluate a finished run folder's model.zip again"
+    )
+    evaluate.add_argument("run_dir", help="a run folder (holds spec.json and model.zip)")
+    evaluate.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
+    evaluate.add_argument("--seed", type=int, default=None, help="first episode seed (default: the run's final one)")
     return parser
 
 
@@ -233,6 +241,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args: argparse.Namespace) -> int:
+    if args.command == "evaluate":
+        if args.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        result = evaluate_run(args.run_dir, args.episodes, args.seed)
+        print(
+            f"{result['name']}: mean reward {result['mean_reward']:.3f} +/- {result['std_reward']:.3f} over "
+            f"{result['n_episodes']} episodes (wrote {Path(args.run_dir) / 'evaluation.json'})"
+        )
+        return 0
     if args.command == "plot":
         frame = combined_results(args.results, args.labels)
         prefix = Path(args.out) if args.out else Path(args.results[0]).with_suffix("")

@@ -27,12 +27,14 @@ class Configuration:
         (all action dims of the teacher's orbit average) or ``"orbit_planar"`` (the orbit average on the planar
         dims, the teacher's own action on the invariant ones).
     :param lambda_schedule: ``"pd"`` (adaptive, eq. adaptive) or ``"constant"`` (lambda = lambda_init).
+    :param algo_kwargs: further ``SymVDSAC`` arguments of this recipe (a labelled variant, e.g. ``demo_bc=True``).
     """
 
     label: str
     policy: str
     distill: str
     lambda_schedule: str = "pd"
+    algo_kwargs: dict[str, Any] = field(default_factory=dict)
 
     @property
     def equivariant(self) -> bool:
@@ -50,6 +52,15 @@ CONFIGURATIONS: dict[str, Configuration] = {
     "naive_constant": Configuration("NaiveDistill+NonEqui, constant lambda=1", "CnnPolicy", "naive", "constant"),
     "orbit": Configuration("OrbitDistill+Equi", "EquiCnnPolicy", "orbit", "pd"),
     "orbit_planar": Configuration("OrbitPlanarDistill+Equi", "EquiCnnPolicy", "orbit_planar", "pd"),
+    # the reference-budget controls (not in the paper): the equivariant student without distillation (still
+    # pre-filled with the same demonstrations), and two labelled variants of SymVD's demonstration protocol
+    "equi_sac": Configuration("Equi-SAC (NoDistill+Equi)", "EquiCnnPolicy", "none"),
+    "symvd_success_demos": Configuration(
+        "SymVD, successful demos only", "EquiCnnPolicy", "symmetric", "pd", {"demo_filter": "success"}
+    ),
+    "symvd_demo_bc": Configuration(
+        "SymVD + full-action BC on demo rows", "EquiCnnPolicy", "symmetric", "pd", {"demo_bc": True}
+    ),
 }
 
 #: One figure of the paper each: which configurations it compares.
@@ -63,6 +74,10 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     # issue 15 (not in the paper): the three losses into the same equivariant student, with the learned teachers
     # (preset cpu_lightweight) and with them biased in the world frame (cpu_lightweight_world_bias)
     "orbit": ("orbit", "orbit_planar", "symvd", "naive_equi"),
+    # the reference budget (preset ``reference``): phase 0 diagnoses SymVD's protocol against the control and two
+    # variants of its demonstrations; phase 1 is the comparison itself
+    "reference_phase0": ("symvd", "equi_sac", "symvd_success_demos", "symvd_demo_bc"),
+    "reference": ("naive", "naive_equi", "symvd", "orbit_planar", "equi_sac"),
 }
 
 #: Task name -> Gymnasium id, paper teacher reward (Appendix table): views of ``sb3_symvd.envs.TASK_TABLE``.
@@ -91,8 +106,18 @@ class Preset:
     equi_policy_kwargs: dict[str, Any] = field(default_factory=dict)
     teacher: dict[str, Any] | None = field(default_factory=lambda: {"kind": "planner"})
     teachers: dict[str, dict[str, Any]] = field(default_factory=dict)
-    n_final_eval_episodes: int = 20  # episodes per split for the generalisation test
+    n_final_eval_episodes: int = 20  # episodes per split for the generalisation test (and of ``final_eval``)
     task_timesteps: dict[str, int] = field(default_factory=dict)
+    checkpoint_freq: int = 0  # env steps between resumable checkpoints (a multiple of eval_freq; 0: none)
+    final_eval: bool = False  # after training, evaluate n_final_eval_episodes on the training distribution
+
+    def __post_init__(self) -> None:
+        if self.checkpoint_freq and self.checkpoint_freq % self.eval_freq:
+            # a checkpoint follows an evaluation, so that a resumed run's rows go on from one
+            raise ValueError(
+                f"checkpoint_freq must be a multiple of eval_freq ({self.eval_freq} env steps), "
+                f"got {self.checkpoint_freq}"
+            )
 
     def teacher_for(self, task: str) -> dict[str, Any]:
         """The teacher spec of ``task``; ``ValueError`` when the preset has none for it."""
@@ -293,6 +318,43 @@ def _cpu_lightweight_world_bias_preset() -> Preset:
     return dataclasses.replace(lightweight, teachers=teachers)
 
 
+#: The reference harness's budget (BulletArm's equivariant SAC baseline, ``equi_rl/utils/parameters.py``): 5 envs with
+#: one gradient update per vector step, 10,000 updates, an evaluation every 500 updates.
+REFERENCE_N_ENVS = 5
+REFERENCE_UPDATES = 10_000
+REFERENCE_EVAL_UPDATES = 500
+REFERENCE_CHECKPOINT_UPDATES = 2_000
+
+
+def _reference_preset() -> Preset:
+    """The reference harness's budget with the CPU preset's networks (64x64 heightmaps, the strided n = 32 C4
+    encoder and its plain twin; the harness uses 128x128 and n = 64) and each task's learned teacher:
+    :data:`REFERENCE_N_ENVS` envs, :data:`REFERENCE_UPDATES` updates (one per vector step, so 50,000 env steps), an
+    evaluation over 20 episodes every :data:`REFERENCE_EVAL_UPDATES` updates, a final one over 100, the paper's 100
+    demonstration episodes and a checkpoint every :data:`REFERENCE_CHECKPOINT_UPDATES` updates. The buffer (the
+    harness's 100,000 transitions) stores each frame once, in float16, so that two runs fit in memory beside each
+    other. ``total_timesteps`` and ``eval_freq`` count env steps, as everywhere in SB3."""
+    lightweight = _cpu_lightweight_preset()
+    steps = REFERENCE_N_ENVS  # env steps per update
+    return dataclasses.replace(
+        lightweight,
+        total_timesteps=REFERENCE_UPDATES * steps,
+        task_timesteps={},
+        n_envs=REFERENCE_N_ENVS,
+        eval_freq=REFERENCE_EVAL_UPDATES * steps,
+        n_eval_episodes=20,
+        n_final_eval_episodes=100,
+        final_eval=True,
+        checkpoint_freq=REFERENCE_CHECKPOINT_UPDATES * steps,
+        algo_kwargs={
+            **lightweight.algo_kwargs,
+            "buffer_size": 100_000,
+            "optimize_memory_usage": True,
+            "replay_buffer_kwargs": {"obs_storage": "float16"},
+        },
+    )
+
+
 PRESETS = {
     "paper": _paper_preset,
     "cpu": _cpu_preset,
@@ -300,6 +362,7 @@ PRESETS = {
     "cpu_lightweight_world_bias": _cpu_lightweight_world_bias_preset,
     "cpu_world_bias": functools.partial(_teacher_bias_preset, "world"),
     "cpu_orientation_bias": functools.partial(_teacher_bias_preset, "orientation"),
+    "reference": _reference_preset,
 }
 
 

@@ -94,7 +94,8 @@ def collect(specs: list[RunSpec]) -> pd.DataFrame:
         frames.append(frame)
     if not frames:
         return pd.DataFrame(columns=list(RESULT_COLUMNS))
-    return pd.concat(frames, ignore_index=True)[list(RESULT_COLUMNS)]
+    # runs recorded before a column existed (updates, cpu_seconds) read it as NaN
+    return pd.concat(frames, ignore_index=True).reindex(columns=list(RESULT_COLUMNS))
 
 
 def collect_final_evals(specs: list[RunSpec]) -> pd.DataFrame:

@@ -93,6 +93,10 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     :param eval_freq: callback calls (env steps per env, as for SB3's ``EvalCallback``) between the controller's own
         evaluations. :param n_eval_episodes: episodes per evaluation.
     :param n_demo_episodes: teacher episodes stored before learning (paper: 100).
+    :param demo_filter: ``"all"`` (the paper: every demonstration episode is stored) or ``"success"`` (only the
+        episodes that end in success are stored; ``teacher_reward`` is still measured over all of them).
+    :param demo_bc: distil every action dim on the demonstration rows (a full-action BC term, as SACfD's expert
+        loss) while ``distill``'s mask applies to the student's own rows; ``False`` (the paper): one mask for all.
     The other parameters are SAC's (defaults as SAC's except ``buffer_size=100_000`` and ``batch_size=64``, the
     paper's, and ``learning_starts=0``).
     """
@@ -122,6 +126,8 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         eval_freq: int = 500,
         n_eval_episodes: int = 10,
         n_demo_episodes: int = 100,
+        demo_filter: str = "all",
+        demo_bc: bool = False,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 100_000,
         learning_starts: int = 0,
@@ -159,7 +165,9 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
             )
         if lambda_schedule not in LAMBDA_SCHEDULES:
             raise ValueError(f"lambda_schedule must be one of {LAMBDA_SCHEDULES}, got {lambda_schedule!r}")
-        self._init_teaching(teacher, n_demo_episodes)
+        if demo_bc and distill == "none":
+            raise ValueError("demo_bc=True adds a BC term to the distillation loss, but distill='none' has none")
+        self._init_teaching(teacher, n_demo_episodes, demo_filter)
         super().__init__(
             policy,
             env,
@@ -192,6 +200,7 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         )
         self.distill = distill
         self.distill_mask = None if distill_mask is None else [float(m) for m in distill_mask]
+        self.demo_bc = demo_bc
         self.lambda_schedule = lambda_schedule
         self.target_alpha = target_alpha
         self.lambda_update = lambda_update
@@ -309,6 +318,12 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
             return None
         assert self._mask is not None
         return self.lambda_, self._mask
+
+    def _batch_mask(self, mask: th.Tensor, replay_data: Any) -> th.Tensor:
+        """With ``demo_bc``, every dim on the demonstration rows: ``(batch, d)``; else ``mask`` itself."""
+        if not self.demo_bc:
+            return mask
+        return th.where(replay_data.is_demo > 0, th.ones_like(mask), mask)
 
     def _distilling(self) -> bool:
         return self.distill != "none" and self.teacher is not None

@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# The reference-budget comparison (preset `reference`: 5 envs, one update per vector step, 10,000 updates, an
+# evaluation over 20 episodes every 500 updates, a final one over 100, 100 demonstration episodes of each task's
+# learned teacher, the CPU preset's 64x64 networks, a checkpoint every 2,000 updates).
+#   phase0/  block pulling, 3 seeds, 3,000 updates: SymVD against the control (equi_sac: the same equivariant
+#            student and demonstrations, no distillation) and two labelled variants of its demonstration protocol
+#            (symvd_success_demos: only the successful demo episodes stored; symvd_demo_bc: every action dim
+#            distilled on the demo rows)
+#   phase1/  block pulling and object picking, 3 seeds, 10,000 updates: naive, naive_equi, symvd, orbit_planar,
+#            equi_sac
+# Resumable: finished runs are skipped, an unfinished run resumes from its last checkpoint (within a machine: the
+# checkpoints are not committed). A background loop commits every finished run's markers every 5 minutes; each
+# phase's CSV, figures and tables are committed when its sweep ends.
+#
+#   WORKERS=2 setsid nohup results/reference_budget/run_all.sh > /tmp/reference.log 2>&1 &   (from the repo root)
+set -u
+cd "$(git rev-parse --show-toplevel)"
+WORKERS=${WORKERS:-2}
+OUT=results/reference_budget
+PHASES=${PHASES:-phase0 phase1}
+commit_finished() {  # the markers of every finished run not yet committed, plus the given outputs
+  scripts/commit_results.sh "$1" "$OUT" "${@:2}"
+}
+( while sleep 300; do commit_finished "results/reference_budget: finished runs (markers)"; done ) &
+committer=$!
+trap 'kill $committer 2>/dev/null' EXIT
+sweep() {  # phase, experiment, tasks..., then -- and extra arguments
+  local phase=$1 experiment=$2
+  shift 2
+  OMP_NUM_THREADS=1 python -m sb3_symvd.experiments run --experiment "$experiment" --preset reference \
+    --seeds 3 --workers "$WORKERS" --display plain --heartbeat 600 --out "$OUT/$phase" "$@"
+  local status=$?
+  outputs=$(git ls-files --others --modified --exclude-standard "$OUT/$phase" | grep -E '\.(csv|md|png)$')
+  commit_finished "results/reference_budget: $phase sweep ended (status $status; cumulative CSV, figures, markers)" $outputs
+  return $status
+}
+for phase in $PHASES; do
+  case $phase in
+    phase0) sweep phase0 reference_phase0 --tasks block_pulling --set total_timesteps=15000 || exit $? ;;
+    phase1) sweep phase1 reference --tasks block_pulling object_picking || exit $? ;;
+  esac
+done
