@@ -1,0 +1,274 @@
+"""Collect the reference-budget comparison without running anything: per phase, the tidy CSV of the finished runs,
+a per-seed table, a summary table and the figures, all counted in gradient updates.
+
+    python results/reference_budget/collect.py                    (from the repository root)
+
+Measures, per run: the final reward as the mean of the last 3 evaluations (20 episodes each), the final evaluation
+over 100 episodes, the mean over the evaluations after update 0 (learning speed), and the updates and CPU seconds
+until an evaluation first reaches the teacher's reward and R_target (1.05 x the teacher's, SymVD's default). Per
+configuration: mean ± standard error over seeds per task and, where a configuration has at least 4 runs, the IQM
+over tasks and seeds with its 95% stratified-bootstrap interval. Figures: reward against updates (mean ± standard
+error over seeds; the dashed line is the teacher's reward), and lambda against updates in small multiples, one
+panel per configuration, one thin line per seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from sb3_symvd.experiments import collect, get_preset, plan_runs  # noqa: E402
+from sb3_symvd.experiments.configs import CONFIGURATIONS  # noqa: E402
+from sb3_symvd.experiments.plotting import COLORS, task_order  # noqa: E402
+from sb3_symvd.experiments.stats import MIN_RUNS_FOR_IQM, aggregate, mean_se_text, standard_error  # noqa: E402
+
+ROOT = Path("results/reference_budget")
+#: phase folder -> (experiment, tasks, preset overrides)
+PHASES = {
+    "phase0": ("reference_phase0", ["block_pulling"], {"total_timesteps": 15_000}),
+    "phase1": ("reference", ["block_pulling", "object_picking"], {}),
+}
+LAST_EVALS = 3  # the final reward: the mean of this many last evaluations
+TARGET_ALPHA = 1.05  # R_target = TARGET_ALPHA * teacher reward (SymVDSAC's default)
+EXTRA_COLORS = {"equi_sac": "tab:olive", "symvd_success_demos": "tab:pink", "symvd_demo_bc": "tab:cyan"}
+
+
+def color(config: str) -> str | None:
+    return COLORS.get(config, EXTRA_COLORS.get(config))
+
+
+def label(config: str) -> str:
+    return f"{config}: {CONFIGURATIONS[config].label}" if config in CONFIGURATIONS else config
+
+
+def first_reaching(run: pd.DataFrame, threshold: float, column: str) -> float:
+    """``column`` (updates or CPU seconds) at the first evaluation after update 0 with reward >= ``threshold``."""
+    reached = run[(run["updates"] > 0) & (run["eval_reward"] >= threshold)]
+    return float(reached[column].iloc[0]) if not reached.empty else math.nan
+
+
+def per_run(frame: pd.DataFrame, specs) -> pd.DataFrame:
+    """One row per finished run with the measures of the module docstring."""
+    finals = {spec.name.split("/", 1)[1]: spec for spec in specs if spec.is_done()}
+    rows = []
+    for (config, task, seed), run in frame.groupby(["config", "task", "seed"]):
+        run = run.sort_values("updates")
+        spec = finals[f"{config}/{task}/seed_{seed}"]
+        done = json.loads((spec.path / "done.json").read_text())
+        teacher = float(run["teacher_reward"].iloc[0])
+        rows.append(
+            {
+                "config": config,
+                "task": task,
+                "seed": seed,
+                "final": run["eval_reward"].tail(LAST_EVALS).mean(),
+                "final_100": done.get("final_eval", {}).get("final", math.nan),
+                "mean_over_evals": run[run["updates"] > 0]["eval_reward"].mean(),
+                "teacher": teacher,
+                "updates_to_teacher": first_reaching(run, teacher, "updates"),
+                "updates_to_target": first_reaching(run, TARGET_ALPHA * teacher, "updates"),
+                "cpu_s_to_teacher": first_reaching(run, teacher, "cpu_seconds"),
+                "cpu_s_to_target": first_reaching(run, TARGET_ALPHA * teacher, "cpu_seconds"),
+                "updates": int(done.get("updates", run["updates"].max())),
+                "env_steps": int(done["final_step"]),
+                "cpu_s": float(done["cpu_seconds"]),
+                "lambda_final": run["lambda"].iloc[-1],
+                "demo_episodes_stored": done.get("demo_episodes_stored", math.nan),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def _ordered_configs(values) -> list[str]:
+    return [c for c in CONFIGURATIONS if c in set(values)]
+
+
+def _reach_text(values: pd.Series) -> str:
+    reached = values.dropna()
+    if reached.empty:
+        return f"0/{len(values)}"
+    return f"{len(reached)}/{len(values)}, median {reached.median():,.0f}"
+
+
+def summary_table(runs: pd.DataFrame) -> str:
+    """Per task and configuration: final (mean of last 3 evaluations) and 100-episode final, mean ± s.e. over seeds;
+    mean over evaluations; runs reaching the teacher / R_target and the median updates to it; CPU minutes per run."""
+    header = [
+        "task",
+        "configuration",
+        "final (last 3 evals)",
+        "final (100 episodes)",
+        "mean over evals",
+        "reached teacher: runs, updates",
+        "reached R_target: runs, updates",
+        "CPU min/run",
+    ]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for task in task_order(runs["task"].unique()):
+        part = runs[runs.task == task]
+        for config in _ordered_configs(part["config"]):
+            cell = part[part.config == config]
+            lines.append(
+                "| "
+                + " | ".join(
+                    [
+                        task.replace("_", " "),
+                        config,
+                        mean_se_text(cell["final"].to_numpy()),
+                        mean_se_text(cell["final_100"].dropna().to_numpy()),
+                        mean_se_text(cell["mean_over_evals"].to_numpy()),
+                        _reach_text(cell["updates_to_teacher"]),
+                        _reach_text(cell["updates_to_target"]),
+                        f"{cell['cpu_s'].mean() / 60:.1f}",
+                    ]
+                )
+                + " |"
+            )
+        teacher = part["teacher"]
+        lines.append(
+            f"| {task.replace('_', ' ')} | teacher (its demonstrations) | {mean_se_text(teacher.to_numpy())} |"
+            + " |" * 5
+        )
+    return "\n".join(lines)
+
+
+def iqm_table(runs: pd.DataFrame) -> str:
+    """Per configuration with >= 4 runs: IQM [95% stratified-bootstrap CI] over tasks and seeds of the final reward
+    (last 3 evaluations) and of the mean over evaluations."""
+    lines = ["| configuration | final: IQM [95% CI] | mean over evals: IQM [95% CI] |", "|---|---|---|"]
+    for config in _ordered_configs(runs["config"]):
+        part = runs[runs.config == config]
+        if len(part) < MIN_RUNS_FOR_IQM:
+            continue
+        cells = [
+            aggregate([g[m].to_numpy() for _, g in part.groupby("task")]).text() for m in ("final", "mean_over_evals")
+        ]
+        lines.append(f"| {config} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
+def per_seed_table(runs: pd.DataFrame) -> str:
+    columns = [
+        "task",
+        "config",
+        "seed",
+        "final",
+        "final_100",
+        "mean_over_evals",
+        "teacher",
+        "updates_to_teacher",
+        "updates_to_target",
+        "cpu_s_to_target",
+        "cpu_s",
+        "lambda_final",
+        "demo_episodes_stored",
+    ]
+    table = runs[columns].sort_values(["task", "config", "seed"])
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for _, row in table.iterrows():
+        cells = []
+        for column in columns:
+            value = row[column]
+            if isinstance(value, float):
+                cells.append("–" if math.isnan(value) else f"{value:.2f}" if abs(value) < 10 else f"{value:,.0f}")
+            else:
+                cells.append(str(value).replace("_", " ") if column == "task" else str(value))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot_curves(frame: pd.DataFrame, runs: pd.DataFrame, path: Path, title: str) -> None:
+    """Reward against updates per task (mean ± s.e. over seeds, teacher dashed)."""
+    tasks = task_order(frame["task"].unique())
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 4.2), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        part = frame[frame.task == task]
+        for config in _ordered_configs(part["config"]):
+            curve = part[part.config == config].groupby("updates")["eval_reward"]
+            mean, se, n = curve.mean(), curve.agg(standard_error), curve.count()
+            ax.plot(mean.index, mean, color=color(config), label=f"{config} (n={int(n.max())})")
+            ax.fill_between(mean.index, mean - se, mean + se, color=color(config), alpha=0.2, linewidth=0)
+        teacher = runs[runs.task == task]["teacher"].mean()
+        ax.axhline(teacher, color="black", linestyle="--", linewidth=1, label="teacher")
+        ax.set(title=task.replace("_", " "), xlabel="gradient updates", ylim=(-0.05, 1.05))
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("evaluation reward (20 episodes)")
+    axes[0][-1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
+    fig.suptitle(f"{title}: mean ± standard error over seeds")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
+def plot_lambdas(frame: pd.DataFrame, path: Path, title: str) -> None:
+    """Lambda against updates: one row per task, one panel per distilling configuration, one line per seed."""
+    distilling = frame.dropna(subset=["lambda"])
+    if distilling.empty:
+        return
+    tasks = task_order(distilling["task"].unique())
+    configs = _ordered_configs(distilling["config"])
+    fig, axes = plt.subplots(
+        len(tasks), len(configs), figsize=(3.2 * len(configs), 2.4 * len(tasks)), squeeze=False, sharey=True
+    )
+    top = float(distilling["lambda"].max()) * 1.05
+    for row, task in enumerate(tasks):
+        for col, config in enumerate(configs):
+            ax = axes[row][col]
+            part = distilling[(distilling.task == task) & (distilling.config == config)]
+            for _, run in part.groupby("seed"):
+                ax.plot(run["updates"], run["lambda"], color=color(config), linewidth=1)
+            ax.set_ylim(-0.05 * top, top)
+            ax.grid(alpha=0.3)
+            ax.set_title(f"{config}, {task.replace('_', ' ')}", fontsize=8)
+            if row == len(tasks) - 1:
+                ax.set_xlabel("gradient updates")
+        axes[row][0].set_ylabel("lambda")
+    fig.suptitle(f"{title}: lambda at each evaluation, one line per seed")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
+def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
+    experiment, tasks, overrides = PHASES[phase]
+    preset = get_preset("reference").with_overrides(overrides)
+    specs = plan_runs(experiment, tasks, list(range(seeds)), preset, ROOT / phase)
+    frame = collect(specs)
+    if frame.empty:
+        print(f"{phase}: no finished run yet")
+        return None
+    out = ROOT / phase
+    frame.to_csv(out / f"{experiment}.csv", index=False)
+    runs = per_run(frame, specs)
+    runs.to_csv(out / "per_run.csv", index=False)
+    text = [f"# {phase}: {experiment} ({len(runs)} finished runs)", "", summary_table(runs), ""]
+    iqm = iqm_table(runs)
+    if iqm:
+        text += ["IQM over tasks and seeds (configurations with at least 4 runs):", "", iqm, ""]
+    (out / "summary.md").write_text("\n".join(text))
+    (out / "per_seed.md").write_text(per_seed_table(runs) + "\n")
+    plot_curves(frame, runs, out / "curves.png", phase)
+    plot_lambdas(frame, out / "lambda.png", phase)
+    print(f"{phase}: {len(runs)} finished runs -> {out}/summary.md, per_seed.md, curves.png, lambda.png")
+    return runs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--phases", nargs="+", default=list(PHASES), choices=list(PHASES))
+    parser.add_argument("--seeds", type=int, default=5, help="seeds to look for (missing ones are skipped)")
+    args = parser.parse_args()
+    for phase in args.phases:
+        collect_phase(phase, args.seeds)
+
+
+if __name__ == "__main__":
+    main()
