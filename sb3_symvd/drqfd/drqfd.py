@@ -9,6 +9,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
+from sb3_symvd.common.atomic import AtomicSaveMixin
 from sb3_symvd.common.buffers import TeacherReplayBufferSamples
 from sb3_symvd.common.distillation import DistilledSAC
 from sb3_symvd.common.hyperparams import typed_init
@@ -18,7 +19,7 @@ from sb3_symvd.drqfd.policies import DrQCnnPolicy
 from sb3_symvd.symmetry import action_layout_of
 
 
-class DrQfD(TeachingMixin, DistilledSAC):
+class DrQfD(TeachingMixin, AtomicSaveMixin, DistilledSAC):
     """SAC + DrQ augmentation + ``bc_coef * ||mu(s) - a_demo||^2`` on the demonstration rows of each batch.
 
     Every sampled batch is augmented before the losses: optionally (``so2_augmentation``) each transition's

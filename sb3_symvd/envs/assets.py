@@ -31,6 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
+from sb3_symvd.common.atomic import atomic_write
+
 #: Index of the tray's prismatic joint in the drawer body (the only joint).
 DRAWER_JOINT = 0
 #: Travel of the tray along local +x (m).
@@ -145,10 +147,8 @@ def _cached_file(text: str, suffix: str) -> str:
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, f"{digest}{suffix}")
     if not os.path.exists(path):
-        tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w") as f:
+        with atomic_write(path) as f:  # concurrent workers never read a half-written file
             f.write(text)
-        os.replace(tmp, path)
     return path
 
 

@@ -24,6 +24,8 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 
+from sb3_symvd.common.atomic import atomic_path
+
 ARM_JOINTS = tuple(range(7))
 FINGER_JOINTS = (9, 10)
 TCP_LINK = 11
@@ -286,7 +288,6 @@ def _kinematic_urdf(path: str) -> str:
         for link in root.iter("link"):
             for child in [c for c in link if c.tag in ("visual", "collision")]:
                 link.remove(child)
-        partial = f"{target}.{os.getpid()}"
-        ElementTree.ElementTree(root).write(partial)
-        os.replace(partial, target)  # atomic: concurrent workers never read a half-written file
+        with atomic_path(target) as partial:  # concurrent workers never read a half-written file
+            ElementTree.ElementTree(root).write(partial)
     return target

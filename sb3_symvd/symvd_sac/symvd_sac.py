@@ -14,6 +14,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
+from sb3_symvd.common.atomic import AtomicSaveMixin
 from sb3_symvd.common.distillation import DistilledSAC
 from sb3_symvd.common.hyperparams import typed_init
 from sb3_symvd.common.teaching import TeacherArg, TeachingMixin
@@ -36,7 +37,7 @@ DISTILL_MODES = ("symmetric", "naive", "orbit", "orbit_planar", "none")
 ORBIT_MODES = ("orbit", "orbit_planar")
 
 
-class SymVDSAC(TeachingMixin, DistilledSAC):
+class SymVDSAC(TeachingMixin, AtomicSaveMixin, DistilledSAC):
     """SAC distilling a teacher into the actor: ``L_actor = L_SAC + lambda_t * L_dist`` (SymVD, eqs. overall/adaptive).
 
     ``L_dist`` per sample is ``sum_i m_i (mu_i(s) - a_T,i(s))^2`` with ``mu(s) = tanh(mean)`` the student's

@@ -14,6 +14,7 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3.policies import CnnPolicy
 from torch.nn import functional as F
 
+from sb3_symvd.common.atomic import AtomicSaveMixin
 from sb3_symvd.common.distillation import distillation_loss
 from sb3_symvd.common.hyperparams import typed_init
 from sb3_symvd.common.teaching import TeacherArg, TeachingMixin, image_buffer_defaults
@@ -29,7 +30,7 @@ class TD3BCCnnPolicy(CnnPolicy):
         )
 
 
-class TD3BC(TeachingMixin, TD3):
+class TD3BC(TeachingMixin, AtomicSaveMixin, TD3):
     """TD3 with the actor loss ``-lambda mean Q1(s, pi(s)) + mean_demo ||pi(s) - a||^2``, ``lambda = alpha / mean|Q|``.
 
     ``lambda`` is computed on each batch and detached (the paper's ``alpha = 2.5``). The Q term uses the whole

@@ -27,6 +27,7 @@ from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_symvd.common.atomic import atomic_write
 from sb3_symvd.envs import TASK_TABLE, Task
 from sb3_symvd.envs import env_id as env_id_of
 from sb3_symvd.teachers.evaluation import EvaluationResult, evaluate_teacher, make_seeded_vec_env
@@ -155,7 +156,8 @@ def train_learned_teacher(
     if save_path is not None:
         model.save(save_path)
         record = {**asdict(result), "env_kwargs": env_kwargs or {}}
-        teacher_metadata_path(result.model_path).write_text(json.dumps(record, indent=2))
+        with atomic_write(teacher_metadata_path(result.model_path)) as file:
+            file.write(json.dumps(record, indent=2))
     return model, result
 
 
@@ -312,7 +314,6 @@ def train_offline_teacher(
         model_path=None if save_path is None else str(Path(save_path).with_suffix(".zip")),
     )
     if save_path is not None:
-        Path(save_path).parent.mkdir(parents=True, exist_ok=True)
         model.save(save_path)
         rule = {
             "eval_every": eval_every,
@@ -324,7 +325,8 @@ def train_offline_teacher(
             "max_gradient_steps": max_gradient_steps,
         }
         record = {**asdict(result), "env_kwargs": env_kwargs or {}, "algo_kwargs": kwargs, "checkpoint_rule": rule}
-        teacher_metadata_path(result.model_path).write_text(json.dumps(record, indent=2, default=repr) + "\n")
+        with atomic_write(teacher_metadata_path(result.model_path)) as file:
+            file.write(json.dumps(record, indent=2, default=repr) + "\n")
     return model, result
 
 
@@ -408,7 +410,7 @@ def write_summary(root: str | Path = TEACHERS_DIR) -> Path:
                 }
             )
     path = root / "summary.csv"
-    with path.open("w", newline="") as file:
+    with atomic_write(path, newline="") as file:
         writer = csv.DictWriter(file, fieldnames=SUMMARY_COLUMNS)
         writer.writeheader()
         writer.writerows(rows)

@@ -17,6 +17,8 @@ import optuna
 import yaml
 from optuna.trial import TrialState
 
+from sb3_symvd.common.atomic import atomic_write
+
 #: Trial system attribute set on a trial failed because its worker died (see ``experiment.fail_dead_trials``).
 STALE_ATTR = "stale"
 #: Trial user attribute holding the error of a trial whose objective raised (``experiment.ZooExperimentManager``).
@@ -192,7 +194,8 @@ def write_study_report(
             f"trials: {report.counts()}.\n"
             f"# Paste this entry into zoo_configs/<algo>.yml (it replaces the entry of the same env id).\n"
         )
-        path.write_text(header + best_config_snippet(env_id, base_hyperparams, report.best_hyperparams))
+        with atomic_write(path) as file:
+            file.write(header + best_config_snippet(env_id, base_hyperparams, report.best_hyperparams))
         report.files["best hyperparameters"] = path
     if plots and trials:
         _save_plots(study, prefix, report)
