@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import pytest
@@ -10,7 +11,7 @@ from toy_env import ToyReachGraspEnv
 
 from sb3_symvd import SymVDSAC
 from sb3_symvd.common import hyperparams
-from sb3_symvd.common.hyperparams import check_hyperparams, coerce, constructor_hints
+from sb3_symvd.common.hyperparams import check_hyperparams, check_value_ranges, coerce, constructor_hints
 from sb3_symvd.drqfd import DrQfD
 from sb3_symvd.experiments.configs import Preset
 from sb3_symvd.td3bc import TD3BC
@@ -137,7 +138,9 @@ def test_the_algorithms_check_their_keywords_before_building_the_env(algo_class,
     with pytest.raises(ValueError, match=algo_class.__name__):
         algo_class("CnnPolicy" if algo_class is SymVDSAC else "DrQCnnPolicy", "test_hyperparams/Counting-v0", **bad)
     assert CountingEnv.built == 0
-    model = SymVDSAC("EquiCnnPolicy", "test_hyperparams/Counting-v0", kp="3e-5", buffer_size=10, distill="none")
+    model = SymVDSAC(
+        "EquiCnnPolicy", "test_hyperparams/Counting-v0", kp="3e-5", buffer_size=10, batch_size=8, distill="none"
+    )
     assert model.lambda_controller.kp == 3e-5 and CountingEnv.built >= 1  # converted, then built
 
 
@@ -151,3 +154,73 @@ def test_numpy_scalars_paths_and_namedtuples_are_accepted_as_sb3_takes_them(tmp_
     assert type(checked["seed"]) is int
     freq = TrainFreq(4, TrainFrequencyUnit.STEP)
     assert coerce(freq, tuple[int, TrainFrequencyUnit]) is freq
+
+
+# ------------------------------------------------------------------------------------------------------ value ranges
+@pytest.mark.parametrize(
+    ("bad", "message"),
+    [
+        ({"buffer_size": 0}, "buffer_size=0 is out of range: expected buffer_size >= 1"),
+        ({"batch_size": -1}, "batch_size=-1 is out of range: expected batch_size >= 1"),
+        (
+            {"batch_size": 128, "buffer_size": 100},
+            "batch_size=128 > buffer_size=100: expected batch_size <= buffer_size",
+        ),
+        ({"batch_size": 200_000}, "batch_size=200000 > buffer_size=100000"),  # against the default buffer_size
+        ({"eval_freq": 0}, "eval_freq=0 is out of range: expected eval_freq >= 1"),
+        ({"gamma": 2.0}, "gamma=2.0 is out of range: expected 0 <= gamma <= 1"),
+        ({"tau": 0.0}, "tau=0.0 is out of range: expected 0 < tau <= 1"),
+        ({"kp": float("nan")}, "kp=nan is out of range: expected kp finite"),
+        ({"kd": float("inf")}, "kd=inf is out of range: expected kd >= 0"),
+        ({"lambda_max": -1}, "lambda_max=-1.0 is out of range: expected lambda_max >= 0"),
+        ({"lambda_init": 3.0}, "lambda_init=3.0 > lambda_max=2.2: expected lambda_init <= lambda_max"),
+        ({"ema_factor": 0.0}, "ema_factor=0.0 is out of range: expected 0 < ema_factor <= 1"),
+        ({"train_freq": (0, "step")}, "train_freq=(0, 'step') is out of range: expected train_freq >= 1"),
+        ({"learning_rate": -3e-4}, "learning_rate=-0.0003 is out of range: expected learning_rate > 0"),
+        ({"target_reward": float("inf")}, "target_reward=inf is out of range: expected target_reward finite"),
+    ],
+)
+def test_values_out_of_range_are_refused_in_one_line_before_the_env_is_built(bad, message):
+    import gymnasium as gym
+
+    if "test_hyperparams/Counting-v0" not in gym.registry:
+        gym.register("test_hyperparams/Counting-v0", entry_point=CountingEnv)
+    CountingEnv.built = 0
+    with pytest.raises(ValueError, match=re.escape(f"SymVDSAC: {message}")) as error:
+        SymVDSAC("CnnPolicy", "test_hyperparams/Counting-v0", **bad)
+    assert "\n" not in str(error.value)
+    assert CountingEnv.built == 0
+    with pytest.raises(ValueError, match=re.escape(message)):
+        check_hyperparams(SymVDSAC, bad)  # the zoo's and the sweep CLI's early check
+
+
+def test_values_in_range_and_non_numbers_pass_the_range_check():
+    fine = {"gamma": 1.0, "tau": 1.0, "gradient_steps": -1, "ent_coef": "auto_0.1", "learning_rate": lambda _: 1e-4}
+    assert check_hyperparams(SymVDSAC, {**fine, "kp": -0.5, "train_freq": (4, "step"), "lambda_init": 0.0}).keys() >= {
+        "gamma",
+        "kp",
+    }
+    check_value_ranges({"lambda_eval_freq": 1, "target_reward": None, "policy_kwargs": {"n_hidden": 0}}, "x")
+    with pytest.raises(ValueError, match=r"^x: lambda_eval_freq=0 is out of range: expected lambda_eval_freq >= 1$"):
+        check_value_ranges({"lambda_eval_freq": 0}, "x")
+
+
+def test_a_preset_refuses_a_run_length_of_zero_or_less():
+    with pytest.raises(ValueError, match=r"preset: total_timesteps=-5 is out of range: expected total_timesteps >= 1"):
+        Preset(total_timesteps=-5)
+    with pytest.raises(ValueError, match=r"task_timesteps=\{'block_reaching': 0\} is out of range"):
+        Preset(total_timesteps=10).with_overrides({"task_timesteps": {"block_reaching": 0}})
+
+
+def test_learn_with_a_negative_length_raises_and_stores_nothing():
+    from stable_baselines3.common.env_util import make_vec_env
+    from toy_env import BiasedTeacher
+
+    env = make_vec_env(ToyReachGraspEnv, n_envs=1, seed=0)
+    model = SymVDSAC("MlpPolicy", env, teacher=BiasedTeacher(), distill="naive", n_demo_episodes=3, batch_size=8)
+    with pytest.raises(ValueError, match=r"learn: total_timesteps must be >= 0, got -5"):
+        model.learn(-5)
+    assert model.replay_buffer.size() == 0 and not model.demos_collected
+    model.learn(4)
+    buffer = model.replay_buffer
+    assert buffer.is_demo[: buffer.pos].sum() == model._demo_steps  # every demonstration row is kept

@@ -9,6 +9,11 @@
   string) -> the number. PyYAML follows YAML 1.1, whose float pattern needs a dot (``3.0e-5``), so ``kp: 3e-5`` in
   a zoo YAML file arrives as the *string* ``"3e-5"``; a one-time note says so.
 
+Then the values: every number of a parameter named in :data:`VALUE_RANGES` must be finite and lie in its range
+(``gamma`` in ``[0, 1]``, ``buffer_size >= 1``, ...), and the pairs of :data:`ORDERED_PAIRS` must be ordered
+(``batch_size <= buffer_size``, ``lambda_init <= lambda_max``; a missing one is taken from the signature's default)
+-> ``ValueError`` naming the parameter, its value and its range (:func:`check_value_ranges`).
+
 The expected types are the constructor's own type hints (``float | Schedule``, ``int | tuple[int, str]``, ...);
 for a constructor that passes ``**kwargs`` on (``DrQfD``, ``TD3BC``) the parents' signatures along the MRO count too.
 """
@@ -19,6 +24,7 @@ import collections.abc
 import difflib
 import functools
 import inspect
+import math
 import numbers
 import os
 import re
@@ -26,6 +32,7 @@ import types
 import typing
 import warnings
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -225,6 +232,107 @@ def unknown_key_error(key: str, known: collections.abc.Iterable[str], what: str)
     return ValueError(f"{what} has no parameter {key!r}: {hint}")
 
 
+@dataclass(frozen=True)
+class Range:
+    """A closed or half-open interval of finite numbers; ``None`` leaves that side open."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+
+    def __contains__(self, value: float) -> bool:
+        above = self.low is None or (value > self.low if self.low_open else value >= self.low)
+        return math.isfinite(value) and above and (self.high is None or value <= self.high)
+
+    def describe(self, key: str) -> str:
+        """``"0 < tau <= 1"``, ``"buffer_size >= 1"``, ``"kp finite"``."""
+        below = "<" if self.low_open else "<="
+        if self.low is not None and self.high is not None:
+            return f"{self.low:g} {below} {key} <= {self.high:g}"
+        if self.low is not None:
+            return f"{key} {below.replace('<', '>')} {self.low:g}"
+        return f"{key} finite" if self.high is None else f"{key} <= {self.high:g}"
+
+
+_COUNT, _COUNT0, _POSITIVE, _NONNEG, _FINITE = Range(1), Range(0), Range(0, low_open=True), Range(0), Range()
+
+#: Parameter name -> the range of its numbers (in a list, tuple or dict: of each number in it; strings such as
+#: ``ent_coef="auto"``, ``None`` and schedules are not checked). SB3's meanings; the SymVD ones from the paper.
+VALUE_RANGES: dict[str, Range] = {
+    # SB3's off-policy algorithms (SAC, TD3)
+    "learning_rate": _POSITIVE,
+    "buffer_size": _COUNT,
+    "learning_starts": _COUNT0,
+    "batch_size": _COUNT,
+    "tau": Range(0, 1, low_open=True),
+    "gamma": Range(0, 1),
+    "train_freq": _COUNT,
+    "gradient_steps": Range(-1),  # -1: as many as env steps
+    "n_steps": _COUNT,
+    "ent_coef": _NONNEG,
+    "target_update_interval": _COUNT,
+    "target_entropy": _FINITE,
+    "sde_sample_freq": Range(-1),
+    "stats_window_size": _COUNT,
+    "policy_delay": _COUNT,
+    "target_policy_noise": _NONNEG,
+    "target_noise_clip": _NONNEG,
+    # SymVDSAC: distillation weight and its PD controller (eq. adaptive), demonstrations, the controller's evaluations
+    "lambda_init": _NONNEG,
+    "lambda_max": _NONNEG,
+    "kp": _FINITE,  # either sign (see lambda_controller)
+    "kd": _NONNEG,
+    "target_reward": _FINITE,
+    "target_alpha": _POSITIVE,
+    "ema_factor": Range(0, 1, low_open=True),
+    "kd_deadband": _NONNEG,
+    "lambda_window": _COUNT,
+    "eval_freq": _COUNT,
+    "lambda_eval_freq": _COUNT,
+    "n_eval_episodes": _COUNT,
+    "n_demo_episodes": _COUNT0,
+    # run lengths and sizes (presets, the teacher trainer)
+    "total_timesteps": _COUNT,
+    "task_timesteps": _COUNT,
+    "n_envs": _COUNT,
+    "n_final_eval_episodes": _COUNT,
+}
+#: ``(smaller, larger)`` parameter pairs that must be ordered.
+ORDERED_PAIRS: tuple[tuple[str, str], ...] = (("batch_size", "buffer_size"), ("lambda_init", "lambda_max"))
+
+
+def check_value_ranges(values: Mapping[str, Any], what: str, defaults: Mapping[str, Any] | None = None) -> None:
+    """Raise ``ValueError`` (``"<what>: gamma=2.0 is out of range: expected 0 <= gamma <= 1"``) for a number of
+    ``values`` outside its :data:`VALUE_RANGES` range or a pair of :data:`ORDERED_PAIRS` out of order (a member
+    missing from ``values`` is taken from ``defaults``). Call it with ``locals()`` at the top of a constructor."""
+    for key, value in values.items():
+        bounds = VALUE_RANGES.get(key)
+        if bounds is not None and any(number not in bounds for number in _numbers(value)):
+            raise ValueError(f"{what}: {key}={value!r} is out of range: expected {bounds.describe(key)}")
+    given = {**(defaults or {}), **values}
+    for low, high in ORDERED_PAIRS:
+        small, large = given.get(low), given.get(high)
+        if _is_number(small) and _is_number(large) and small > large:
+            raise ValueError(f"{what}: {low}={small!r} > {high}={large!r}: expected {low} <= {high}")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
+
+
+def _numbers(value: Any) -> list[float]:
+    """The numbers in ``value``: itself, or those of a list, tuple or dict (one level)."""
+    items = value.values() if isinstance(value, Mapping) else value if isinstance(value, list | tuple) else [value]
+    return [float(item) for item in items if _is_number(item)]
+
+
+def constructor_defaults(target: Callable[..., Any]) -> dict[str, Any]:
+    """``{parameter name: default}`` of ``target``'s signature (a class: its ``__init__``, unwrapped)."""
+    function = target.__init__ if isinstance(target, type) else target
+    parameters = inspect.signature(inspect.unwrap(function)).parameters.values()
+    return {p.name: p.default for p in parameters if p.default is not p.empty}
+
+
 def check_hyperparams(target: Callable[..., Any], kwargs: Mapping[str, Any], what: str | None = None) -> dict[str, Any]:
     """``kwargs`` checked against ``target``'s signature and type hints; numeric strings become numbers.
 
@@ -232,7 +340,7 @@ def check_hyperparams(target: Callable[..., Any], kwargs: Mapping[str, Any], wha
     :param kwargs: the keyword arguments to check (e.g. a zoo YAML entry after rl-zoo3's preprocessing).
     :param what: how errors name ``target`` (default: its ``__name__``).
     :return: a new dict with the converted values.
-    :raises ValueError: for an unknown key (with close matches) or a value of the wrong type.
+    :raises ValueError: for an unknown key (with close matches), a value of the wrong type or out of its range.
     """
     what = what or getattr(target, "__name__", str(target))
     hints = constructor_hints(target)
@@ -244,6 +352,7 @@ def check_hyperparams(target: Callable[..., Any], kwargs: Mapping[str, Any], wha
             checked[key] = coerce(value, hints[key], key)
         except ValueError as error:
             raise ValueError(f"{what}: {error}") from None
+    check_value_ranges(checked, what, constructor_defaults(target))
     return checked
 
 

@@ -250,6 +250,8 @@ class TeachingMixin:
         ``optimize_memory_usage``, ``OffPolicyAlgorithm._setup_learn`` then sets ``replay_buffer.dones[pos - 1] = True``
         for every env (SB3's guard for a buffer that loses that observation; its warning is silenced here).
         """
+        if total_timesteps < 0:  # SB3 would return at once, after sizing the buffer below the demonstrations
+            raise ValueError(f"learn: total_timesteps must be >= 0, got {total_timesteps}")
         demos_due = not self.demos_collected and self.n_demo_episodes > 0
         if self.teacher is None and self.teacher_source == "argument" and (demos_due or self._labels_online()):
             raise ValueError(

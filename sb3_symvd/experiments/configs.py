@@ -12,6 +12,7 @@ import functools
 from dataclasses import dataclass, field
 from typing import Any
 
+from sb3_symvd.common.hyperparams import check_value_ranges
 from sb3_symvd.envs import TASK_TABLE
 from sb3_symvd.experiments.networks import PlainCnnExtractor
 from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS
@@ -93,6 +94,9 @@ class Preset:
     teachers: dict[str, dict[str, Any]] = field(default_factory=dict)
     n_final_eval_episodes: int = 20  # episodes per split for the generalisation test
     task_timesteps: dict[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:  # run lengths and counts (VALUE_RANGES), also of every with_overrides copy
+        check_value_ranges({f.name: getattr(self, f.name) for f in dataclasses.fields(self)}, "preset")
 
     def teacher_for(self, task: str) -> dict[str, Any]:
         """The teacher spec of ``task``; ``ValueError`` when the preset has none for it."""

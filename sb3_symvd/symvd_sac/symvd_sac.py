@@ -16,7 +16,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 
 from sb3_symvd.common.atomic import AtomicSaveMixin
 from sb3_symvd.common.distillation import DistilledSAC
-from sb3_symvd.common.hyperparams import typed_init
+from sb3_symvd.common.hyperparams import check_value_ranges, typed_init
 from sb3_symvd.common.teaching import TeacherArg, TeachingMixin
 from sb3_symvd.symmetry import SymmetryGroup, action_layout_of
 from sb3_symvd.symvd_sac.lambda_controller import (
@@ -150,6 +150,7 @@ class SymVDSAC(TeachingMixin, AtomicSaveMixin, DistilledSAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        check_value_ranges(locals(), type(self).__name__)  # positional arguments too, before anything is built
         if distill not in DISTILL_MODES:
             raise ValueError(f"distill must be one of {DISTILL_MODES}, got {distill!r}")
         if distill_mask is not None and distill != "symmetric":
