@@ -148,3 +148,35 @@ def test_a_second_learn_with_reset_keeps_the_cut_episode_non_terminal_with_optim
     assert sample.dones.item() == 0.0  # ... does not make the cut row terminal
     np.testing.assert_array_equal(sample.next_observations[0].numpy(), true_next_obs[0])
     assert not np.array_equal(true_next_obs[0], buffer.observations[cut + 1, 0])  # row + 1 is a fresh episode
+
+
+class TransposedTeacher(BiasedTeacher):
+    """Answers ``(d, n_envs)`` instead of ``(n_envs, d)``: the same number of values, in the wrong layout."""
+
+    def act(self, env, observations):
+        return super().act(env, observations).T
+
+
+class SingleActionTeacher(BiasedTeacher):
+    """Answers one ``(d,)`` action, as a single-env teacher may."""
+
+    def act(self, env, observations):
+        return super().act(env, observations)[0]
+
+
+@pytest.mark.parametrize("n_envs", [2, 3])
+def test_a_teacher_answer_of_the_wrong_shape_is_an_error_not_reshaped(n_envs):
+    model = SymVDSAC("MlpPolicy", _toy(n_envs), teacher=TransposedTeacher(), distill="naive", n_demo_episodes=2)
+    expected = rf"teacher .*TransposedTeacher.* at demonstration step 0 returned actions of shape \(5, {n_envs}\), "
+    with pytest.raises(ValueError, match=expected + rf"expected \({n_envs}, 5\)$"):
+        model.learn(2)
+    assert model.replay_buffer.size() == 0  # no scrambled label was stored
+
+
+def test_a_single_env_teacher_may_answer_one_action_but_not_for_two_envs():
+    model = SymVDSAC("MlpPolicy", _toy(1), teacher=SingleActionTeacher(), distill="naive", n_demo_episodes=1)
+    model.learn(2)
+    assert model.demos_collected
+    model = SymVDSAC("MlpPolicy", _toy(2), teacher=SingleActionTeacher(), distill="naive", n_demo_episodes=1)
+    with pytest.raises(ValueError, match=r"returned actions of shape \(5,\), expected \(2, 5\)$"):
+        model.learn(2)

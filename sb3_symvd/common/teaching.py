@@ -184,16 +184,18 @@ class TeachingMixin:
         return None
 
     def _checked_teacher_actions(self, actions: np.ndarray, n_rows: int) -> np.ndarray:
-        """``actions`` as float32 ``(n_rows, d)``, finite and inside the action box (then clipped to it)."""
+        """``actions`` as float32 ``(n_rows, d)`` (``(d,)`` too when ``n_rows == 1``), finite and inside the action box
+        (then clipped to it); any other shape is an error, not reshaped."""
         assert self.teacher is not None
         actions = np.asarray(actions, dtype=np.float32)
         step = self._demo_steps if self._collecting_demos else self.num_timesteps
         where = f"teacher {self.teacher!r} at {'demonstration' if self._collecting_demos else 'training'} step {step}"
         expected = (n_rows, *self.action_space.shape)
-        if actions.shape != expected and actions.size == np.prod(expected):
-            actions = actions.reshape(expected)
-        if actions.shape != expected:
-            raise ValueError(f"{where} returned actions of shape {actions.shape}, expected {expected}")
+        if n_rows == 1 and actions.shape == expected[1:]:
+            actions = actions[None]  # one env's action without the env axis
+        if actions.shape != expected:  # never reshaped: (5, 2) for 2 envs would scramble the labels
+            one = f" (or {expected[1:]} for one env)" if n_rows == 1 else ""
+            raise ValueError(f"{where} returned actions of shape {actions.shape}, expected {expected}{one}")
         if not np.all(np.isfinite(actions)):
             raise ValueError(f"{where} returned non-finite actions {actions.tolist()}")
         assert isinstance(self.action_space, spaces.Box)
