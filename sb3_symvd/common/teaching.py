@@ -190,16 +190,18 @@ class TeachingMixin:
         return None
 
     def _checked_teacher_actions(self, actions: np.ndarray, n_rows: int) -> np.ndarray:
-        """``actions`` as float32 ``(n_rows, d)``, finite and inside the action box (then clipped to it)."""
+        """``actions`` as float32 ``(n_rows, d)`` (``(d,)`` too when ``n_rows == 1``), finite and inside the action box
+        (then clipped to it); any other shape is an error, not reshaped."""
         assert self.teacher is not None
         actions = np.asarray(actions, dtype=np.float32)
         step = self._demo_steps if self._collecting_demos else self.num_timesteps
         where = f"teacher {self.teacher!r} at {'demonstration' if self._collecting_demos else 'training'} step {step}"
         expected = (n_rows, *self.action_space.shape)
-        if actions.shape != expected and actions.size == np.prod(expected):
-            actions = actions.reshape(expected)
-        if actions.shape != expected:
-            raise ValueError(f"{where} returned actions of shape {actions.shape}, expected {expected}")
+        if n_rows == 1 and actions.shape == expected[1:]:
+            actions = actions[None]  # one env's action without the env axis
+        if actions.shape != expected:  # never reshaped: (5, 2) for 2 envs would scramble the labels
+            one = f" (or {expected[1:]} for one env)" if n_rows == 1 else ""
+            raise ValueError(f"{where} returned actions of shape {actions.shape}, expected {expected}{one}")
         if not np.all(np.isfinite(actions)):
             raise ValueError(f"{where} returned non-finite actions {actions.tolist()}")
         assert isinstance(self.action_space, spaces.Box)
@@ -256,6 +258,8 @@ class TeachingMixin:
         ``optimize_memory_usage``, ``OffPolicyAlgorithm._setup_learn`` then sets ``replay_buffer.dones[pos - 1] = True``
         for every env (SB3's guard for a buffer that loses that observation; its warning is silenced here).
         """
+        if total_timesteps < 0:  # SB3 would return at once, after sizing the buffer below the demonstrations
+            raise ValueError(f"learn: total_timesteps must be >= 0, got {total_timesteps}")
         demos_due = not self.demos_collected and self.n_demo_episodes > 0
         if self.teacher is None and self.teacher_source == "argument" and (demos_due or self._labels_online()):
             raise ValueError(

@@ -14,8 +14,9 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
+from sb3_symvd.common.atomic import AtomicSaveMixin
 from sb3_symvd.common.distillation import DistilledSAC
-from sb3_symvd.common.hyperparams import typed_init
+from sb3_symvd.common.hyperparams import check_value_ranges, typed_init
 from sb3_symvd.common.teaching import TeacherArg, TeachingMixin
 from sb3_symvd.symmetry import SymmetryGroup, action_layout_of
 from sb3_symvd.symvd_sac.lambda_controller import (
@@ -36,7 +37,7 @@ DISTILL_MODES = ("symmetric", "naive", "orbit", "orbit_planar", "none")
 ORBIT_MODES = ("orbit", "orbit_planar")
 
 
-class SymVDSAC(TeachingMixin, DistilledSAC):
+class SymVDSAC(TeachingMixin, AtomicSaveMixin, DistilledSAC):
     """SAC distilling a teacher into the actor: ``L_actor = L_SAC + lambda_t * L_dist`` (SymVD, eqs. overall/adaptive).
 
     ``L_dist`` per sample is ``sum_i m_i (mu_i(s) - a_T,i(s))^2`` with ``mu(s) = tanh(mean)`` the student's
@@ -155,6 +156,7 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        check_value_ranges(locals(), type(self).__name__)  # positional arguments too, before anything is built
         if distill not in DISTILL_MODES:
             raise ValueError(f"distill must be one of {DISTILL_MODES}, got {distill!r}")
         if distill_mask is not None and distill != "symmetric":
