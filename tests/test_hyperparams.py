@@ -80,7 +80,7 @@ def test_unions_keep_exact_matches_first_and_none_where_allowed():
     assert check_hyperparams(SymVDSAC, {"train_freq": [4, "episode"]}) == {"train_freq": (4, "episode")}
     assert coerce("0.5", float | None, "x") == 0.5
     with pytest.raises(ValueError, match="expected int"):
-        check_hyperparams(SymVDSAC, {"n_eval_episodes": None})
+        check_hyperparams(SymVDSAC, {"lambda_eval_episodes": None})
 
 
 def test_dataclass_presets_are_checked_too():

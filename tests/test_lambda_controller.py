@@ -220,8 +220,8 @@ def test_eval_mode_with_its_own_eval_env():
     model = _model(
         lambda_update="eval",
         target_reward=0.5,
-        eval_freq=5,
-        n_eval_episodes=1,
+        lambda_eval_freq=5,
+        lambda_eval_episodes=1,
         kp=0.1,
         lambda_init=0.0,
         lambda_eval_env=make_vec_env(ToyReachGraspEnv, n_envs=1, seed=3),

@@ -1,6 +1,7 @@
 """SymVDSAC: the distillation losses and their gradients, SAC equivalence, collection, errors, save/load, logging."""
 
 import glob
+import inspect
 import logging
 import os
 import warnings
@@ -321,3 +322,35 @@ def test_policy_kwargs_passed_in_are_not_mutated():
     preset = dict(net_arch=[8])
     SymVDSAC("MlpPolicy", _env(), policy_kwargs=preset, distill="none")
     assert preset == dict(net_arch=[8])
+
+
+def test_sac_parameters_keep_sacs_positional_order_and_symvds_are_keyword_only():
+    """``SymVDSAC(policy, env, 3e-4)`` binds ``learning_rate`` as ``SAC(policy, env, 3e-4)`` does."""
+    sac_order = list(inspect.signature(SAC.__init__).parameters)
+    ours = inspect.signature(SymVDSAC.__init__).parameters
+    assert list(ours)[: len(sac_order)] == sac_order
+    assert all(p.kind == p.KEYWORD_ONLY for p in list(ours.values())[len(sac_order) :])
+    model = SymVDSAC("MlpPolicy", _env(), 1e-3, 500, teacher=BiasedTeacher(), distill="naive", policy_kwargs=MLP)
+    assert model.learning_rate == 1e-3 and model.buffer_size == 500
+
+
+def test_deprecated_eval_names_are_accepted_with_a_logging_warning(caplog):
+    with caplog.at_level(logging.WARNING, logger="sb3_symvd.symvd_sac.symvd_sac"):
+        model = _model(lambda_update="eval", target_reward=0.5, eval_freq=7, n_eval_episodes=2)
+    messages = [r.getMessage() for r in caplog.records if "deprecated" in r.getMessage()]
+    assert len(messages) == 2 and "lambda_eval_freq=7" in messages[0] and "lambda_eval_episodes=2" in messages[1]
+    assert (model.lambda_eval_freq, model.lambda_eval_episodes) == (7, 2)
+
+
+def test_a_model_saved_under_the_old_eval_names_loads_and_uses_them(tmp_path):
+    """``tests/data/symvd_sac_eval_freq_v0.zip`` was saved by the code before the rename (``eval_freq=7``,
+    ``n_eval_episodes=3``, ``lambda_update="eval"``); loaded, its controller evaluates on that schedule."""
+    old = os.path.join(os.path.dirname(__file__), "data", "symvd_sac_eval_freq_v0.zip")
+    eval_env = _env(seed=3)
+    model = SymVDSAC.load(old, env=_env(), teacher=BiasedTeacher(), lambda_eval_env=eval_env)
+    assert (model.lambda_eval_freq, model.lambda_eval_episodes) == (7, 3)
+    assert "eval_freq" not in model.__dict__ and "n_eval_episodes" not in model.__dict__
+    model.learn(14)  # 14 callback calls -> evaluations at 7 and 14
+    assert model.lambda_controller.n_updates == 2
+    model.save(tmp_path / "new.zip")
+    assert SymVDSAC.load(tmp_path / "new.zip", teacher=BiasedTeacher()).lambda_eval_freq == 7

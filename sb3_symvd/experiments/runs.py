@@ -161,7 +161,7 @@ def build_model(spec: RunSpec, env: VecEnv):
         teacher=spec.preset.teacher_for(spec.task),
         distill=configuration.distill,
         lambda_schedule=configuration.lambda_schedule,
-        eval_freq=preset.eval_freq,
+        lambda_eval_freq=preset.eval_freq,
         policy_kwargs=dict(policy_kwargs),
         seed=spec.seed,
         tensorboard_log=str(spec.path / "tb"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import Any, ClassVar
 
 import numpy as np
@@ -31,6 +32,11 @@ from sb3_symvd.symvd_sac.lambda_controller import (
 )
 from sb3_symvd.symvd_sac.policies import POLICY_ALIASES
 
+logger = logging.getLogger(__name__)
+
+#: Constructor parameters (and saved attributes) renamed: old name -> new name.
+RENAMED_PARAMETERS = {"eval_freq": "lambda_eval_freq", "n_eval_episodes": "lambda_eval_episodes"}
+
 DISTILL_MODES = ("symmetric", "naive", "orbit", "orbit_planar", "none")
 #: The modes that label each transition with the teacher's orbit over ``policy.symmetry_group``.
 ORBIT_MODES = ("orbit", "orbit_planar")
@@ -39,62 +45,70 @@ ORBIT_MODES = ("orbit", "orbit_planar")
 class SymVDSAC(TeachingMixin, DistilledSAC):
     """SAC distilling a teacher into the actor: ``L_actor = L_SAC + lambda_t * L_dist`` (SymVD, eqs. overall/adaptive).
 
-    ``L_dist`` per sample is ``sum_i m_i (mu_i(s) - a_T,i(s))^2`` with ``mu(s) = tanh(mean)`` the student's
-    deterministic action and ``a_T(s)`` the stored teacher action, both in SB3's normalised [-1, 1] action space;
-    it is averaged over the batch rows that carry a teacher label (sum over action dims, mean over the batch).
-    ``distill="naive"``: ``m = 1`` on every dim; ``"symmetric"``: ``m`` is the invariant mask of
-    ``policy.symmetry_group`` (C4: ``[1, 0, 0, 1, 1]``) or ``distill_mask``; ``"none"``: plain SAC (a teacher, if
-    given, still fills the demonstrations); ``"orbit"``: ``m = 1`` on the orbit target ``a_bar(s) = mean_g R_g^-1
-    a_T(L_g s)`` over ``policy.symmetry_group`` (:meth:`~sb3_symvd.symmetry.SymmetryGroup.orbit_average`), stored
-    instead of ``a_T(s)``: the teacher's equivariant part on every dim, its symmetry-breaking part removed. It needs a
-    teacher that acts on observations (``Teacher.acts_on_observations``: ``PolicyTeacher`` of an SB3 / DrQ-fD /
-    TD3+BC model), queried once per step on the ``|G|`` transformed observations. ``"orbit_planar"``: the same, but
-    only the components the group moves (C4: the planar ``dx, dy``) take the orbit target; the invariant ones keep
-    the teacher's own ``a_T(s)``, as under ``"symmetric"``. Why: averaging an invariant component over ``L_g s``
-    mixes in the teacher's answers on turned scenes it never saw, and for the gripper command that destroys the
-    teacher (its C4 orbit average scores 0.00-0.04 on pulling, drawer and stacking against 0.32-0.60 for the
-    teacher and 0.24-0.44 with only the planar move averaged: ``results/teachers/what_the_losses_keep.py``).
-    Critic and entropy updates are SAC's.
+    ``L_dist`` per sample is ``sum_i m_i (mu_i(s) - a_T,i(s))^2``, with ``mu(s) = tanh(mean)`` the student's
+    deterministic action and ``a_T(s)`` the teacher's action stored with ``s`` (both in SB3's [-1, 1] action
+    units), averaged over the batch rows that carry a label. The teacher
+    (:class:`~sb3_symvd.common.teaching.TeachingMixin`) is queried once per transition at collection time; before the
+    first ``learn``, ``n_demo_episodes`` teacher-acted episodes are stored (they do not count in ``num_timesteps``)
+    and their mean return is ``teacher_reward``. Critic and entropy updates are SAC's. Without a teacher, on an env
+    that is not one of the package's tasks, it is SB3's ``SAC`` (one logging warning).
 
-    The teacher (:class:`~sb3_symvd.common.teaching.TeachingMixin`) is queried once per transition at collection
-    time on the env's current state and its action is stored, scaled with ``policy.scale_action``, in a
-    teacher-labelled replay buffer (:mod:`sb3_symvd.common.buffers`, chosen for the observation space and
-    ``n_steps``). Before the first ``learn``, ``n_demo_episodes`` teacher-acted episodes are stored
-    (``is_demo=True``); their mean return is ``teacher_reward`` and ``R_target = target_alpha * teacher_reward``
-    unless ``target_reward`` is given. These demonstration steps do not count in ``num_timesteps``: ``learn(n)``
-    still takes ``n`` student steps, and ``learning_starts`` counts student steps (default 0: the demonstrations are
-    already in the buffer).
+    SAC's parameters come first, in SAC's order and with SAC's defaults except ``buffer_size``, ``batch_size`` (the
+    paper's) and ``learning_starts``; SymVD's are keyword-only.
 
-    Without a teacher (``teacher=None`` on an env that is not one of the package's tasks) ``SymVDSAC`` is SB3's
-    ``SAC``: no demonstrations, SB3's own replay buffer, ``train/lambda`` logged as 0.
-
-    :param teacher: a :class:`Teacher`, a spec for ``sb3_symvd.teachers.make_teacher`` (``"planner"`` or a dict such
-        as ``{"kind": "planner"}``), or ``None``: the default teacher of the package task the env runs
-        (``sb3_symvd.envs.TASK_TABLE``: its calibrated teacher, else its imperfect planner), or no teacher on other
-        envs (one warning). A spec is saved with the model and resolved again by ``load``; an instance is not (pass
-        ``teacher=`` to ``load``).
-    :param distill: ``"symmetric"``, ``"naive"``, ``"orbit"``, ``"orbit_planar"`` or ``"none"``.
-    :param distill_mask: explicit per-dim mask (list of 0/1) overriding the group's invariant mask; only with
-        ``distill="symmetric"`` (an error otherwise).
-    :param lambda_schedule: ``"pd"`` (the PD controller) or ``"constant"`` (``lambda = lambda_init``).
-    :param lambda_init: ``lambda_0``. :param lambda_max: upper clip of lambda.
-    :param kp: PD proportional gain per measurement, a fraction of ``lambda_max`` per unit of reward; positive = the
-        paper's sign, negative = the adaptive_bc sign (see :mod:`~sb3_symvd.symvd_sac.lambda_controller`).
-    :param kd: PD derivative gain per measurement, a fraction of ``lambda_max`` per unit of reward drop.
-    :param target_reward: ``R_target``; by default ``target_alpha * teacher_reward``.
-    :param target_alpha: ``alpha`` of ``R_target = alpha * R_teacher`` (paper: 1.05).
-    :param ema_factor: EMA weight of the newest measurement in ``R_avg``.
-    :param kd_deadband: drops within this many running standard deviations of the measurements leave the D term at 0
-        (window noise); 0 is the paper's D term.
-    :param lambda_update: ``"episode"`` (one measurement per ``lambda_window`` finished training episodes, their mean
-        return) or ``"eval"`` (one per evaluation, its mean). :param lambda_window: episodes per measurement.
-    :param lambda_eval_env: env evaluated every ``eval_freq`` steps for ``lambda_update="eval"``; without it the
-        controller follows the run's ``EvalCallback`` (rl-zoo3 adds one).
-    :param eval_freq: callback calls (env steps per env, as for SB3's ``EvalCallback``) between the controller's own
-        evaluations. :param n_eval_episodes: episodes per evaluation.
-    :param n_demo_episodes: teacher episodes stored before learning (paper: 100).
-    The other parameters are SAC's (defaults as SAC's except ``buffer_size=100_000`` and ``batch_size=64``, the
-    paper's, and ``learning_starts=0``).
+    :param policy: the policy model to use (``EquiCnnPolicy``, ``CnnPolicy``, ``MlpPolicy``, ...)
+    :param env: the environment to learn from (a package env id such as ``"symvd/BlockReaching-v0"`` works as a string)
+    :param learning_rate: learning rate of the Adam optimisers (a float or a schedule of the progress remaining)
+    :param buffer_size: size of the replay buffer (paper: 100,000); allocated for the run by ``learn``, at most this
+    :param learning_starts: student steps before learning starts (0: the demonstrations are already stored)
+    :param batch_size: minibatch size of each gradient update (paper: 64)
+    :param tau: the soft update coefficient ("Polyak update", between 0 and 1)
+    :param gamma: the discount factor
+    :param train_freq: update the model every ``train_freq`` steps, or a tuple such as ``(5, "step")``
+    :param gradient_steps: gradient updates after each rollout (-1: as many as env steps collected)
+    :param action_noise: the action noise (``None`` by default), see SB3's ``common.noise``
+    :param replay_buffer_class: replay buffer class; with a teacher, its teacher-labelled twin is used
+        (:func:`~sb3_symvd.common.buffers.teacher_buffer_class`)
+    :param replay_buffer_kwargs: keyword arguments of the replay buffer (e.g. ``obs_storage="uint8"``)
+    :param optimize_memory_usage: store each observation once in the replay buffer
+    :param n_steps: n-step returns for the critic (SB3's ``NStepReplayBuffer``) when > 1
+    :param ent_coef: entropy coefficient, or ``"auto"`` / ``"auto_0.1"`` to learn it (from that initial value)
+    :param target_update_interval: gradient steps between target network updates
+    :param target_entropy: target entropy when learning ``ent_coef``
+    :param use_sde: use generalized State Dependent Exploration (gSDE) instead of action noise
+    :param sde_sample_freq: sample a new gSDE noise matrix every n steps (-1: once per rollout)
+    :param use_sde_at_warmup: use gSDE instead of uniform sampling before learning starts
+    :param stats_window_size: window size of the rollout logging (episodes)
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments of the policy (``EquiCnnPolicy``: ``n_hidden``, ``encoder``, ...)
+    :param verbose: 0 no output, 1 info messages (the teacher, the demonstrations), 2 debug messages
+    :param seed: seed of the pseudo random generators
+    :param device: device (cpu, cuda, ...) on which the code runs; ``"auto"``: the GPU if possible
+    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    :param teacher: a :class:`~sb3_symvd.teachers.base.Teacher`, a ``make_teacher`` spec (``"planner"``, a dict), or
+        ``None``: the default teacher of the package task the env runs. A spec is saved with the model, an instance
+        is not (pass ``teacher=`` to ``load``)
+    :param distill: ``"symmetric"`` (mask ``m``: the invariant dims of the policy's group), ``"naive"`` (every dim),
+        ``"orbit"`` / ``"orbit_planar"`` (the teacher's orbit average as target) or ``"none"`` (plain SAC)
+    :param distill_mask: explicit 0/1 mask per action dim, only with ``distill="symmetric"``
+    :param lambda_schedule: ``"pd"`` (the PD controller) or ``"constant"`` (``lambda = lambda_init``)
+    :param lambda_init: ``lambda_0``
+    :param lambda_max: upper clip of lambda
+    :param kp: PD proportional gain per measurement, a fraction of ``lambda_max`` per unit of reward (signed)
+    :param kd: PD derivative gain per measurement, a fraction of ``lambda_max`` per unit of reward drop
+    :param target_reward: ``R_target``; by default ``target_alpha * teacher_reward``
+    :param target_alpha: ``alpha`` of ``R_target = alpha * R_teacher`` (paper: 1.05)
+    :param ema_factor: EMA weight of the newest measurement in ``R_avg``
+    :param kd_deadband: running standard deviations a drop must exceed to count in the D term (0: the paper's)
+    :param lambda_update: ``"episode"`` (one measurement per ``lambda_window`` training episodes) or ``"eval"``
+    :param lambda_window: training episodes per measurement
+    :param lambda_eval_env: env the controller evaluates on for ``lambda_update="eval"`` (else the run's
+        ``EvalCallback``)
+    :param lambda_eval_freq: callback calls (env steps per env) between the controller's own evaluations
+    :param lambda_eval_episodes: episodes per controller evaluation
+    :param n_demo_episodes: teacher episodes stored before learning (paper: 100)
+    :param eval_freq: deprecated name of ``lambda_eval_freq``
+    :param n_eval_episodes: deprecated name of ``lambda_eval_episodes``
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**SAC.policy_aliases, **POLICY_ALIASES}
@@ -104,24 +118,6 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         self,
         policy: str | type[BasePolicy],
         env: GymEnv | str,
-        teacher: TeacherArg = None,
-        distill: str = "symmetric",
-        distill_mask: list[float] | None = None,
-        lambda_schedule: str = "pd",
-        lambda_init: float = 1.0,
-        lambda_max: float = DEFAULT_LAMBDA_MAX,
-        kp: float = DEFAULT_KP,
-        kd: float = DEFAULT_KD,
-        target_reward: float | None = None,
-        target_alpha: float = 1.05,
-        ema_factor: float = DEFAULT_EMA_FACTOR,
-        kd_deadband: float = DEFAULT_KD_DEADBAND,
-        lambda_update: str = "episode",
-        lambda_window: int = DEFAULT_LAMBDA_WINDOW,
-        lambda_eval_env: GymEnv | None = None,
-        eval_freq: int = 500,
-        n_eval_episodes: int = 10,
-        n_demo_episodes: int = 100,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 100_000,
         learning_starts: int = 0,
@@ -148,7 +144,30 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        *,
+        teacher: TeacherArg = None,
+        distill: str = "symmetric",
+        distill_mask: list[float] | None = None,
+        lambda_schedule: str = "pd",
+        lambda_init: float = 1.0,
+        lambda_max: float = DEFAULT_LAMBDA_MAX,
+        kp: float = DEFAULT_KP,
+        kd: float = DEFAULT_KD,
+        target_reward: float | None = None,
+        target_alpha: float = 1.05,
+        ema_factor: float = DEFAULT_EMA_FACTOR,
+        kd_deadband: float = DEFAULT_KD_DEADBAND,
+        lambda_update: str = "episode",
+        lambda_window: int = DEFAULT_LAMBDA_WINDOW,
+        lambda_eval_env: GymEnv | None = None,
+        lambda_eval_freq: int = 500,
+        lambda_eval_episodes: int = 10,
+        n_demo_episodes: int = 100,
+        eval_freq: int | None = None,
+        n_eval_episodes: int | None = None,
     ):
+        lambda_eval_freq = _renamed("eval_freq", eval_freq, lambda_eval_freq)
+        lambda_eval_episodes = _renamed("n_eval_episodes", n_eval_episodes, lambda_eval_episodes)
         if distill not in DISTILL_MODES:
             raise ValueError(f"distill must be one of {DISTILL_MODES}, got {distill!r}")
         if distill_mask is not None and distill != "symmetric":
@@ -197,8 +216,8 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
         self.lambda_update = lambda_update
         self.lambda_window = lambda_window
         self.lambda_eval_env = None if lambda_eval_env is None else self._wrap_env(lambda_eval_env, verbose)
-        self.eval_freq = eval_freq
-        self.n_eval_episodes = n_eval_episodes
+        self.lambda_eval_freq = lambda_eval_freq
+        self.lambda_eval_episodes = lambda_eval_episodes
         self.lambda_controller = PDLambdaController(
             lambda_init=lambda_init,
             lambda_max=lambda_max,
@@ -216,6 +235,9 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
 
     # ------------------------------------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
+        for old, new in RENAMED_PARAMETERS.items():  # a model saved under the old names (load sets them)
+            if old in self.__dict__:
+                setattr(self, new, self.__dict__.pop(old))
         super()._setup_model()
         if self.teacher is not None and self.distill in ORBIT_MODES:
             self._check_orbit_teacher()
@@ -345,8 +367,8 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
                 update=self.lambda_update,
                 window=self.lambda_window,
                 eval_env=self.lambda_eval_env,
-                eval_freq=self.eval_freq,
-                n_eval_episodes=self.n_eval_episodes,
+                eval_freq=self.lambda_eval_freq,
+                n_eval_episodes=self.lambda_eval_episodes,
                 verbose=self.verbose,
             )
             for child in callbacks:
@@ -356,3 +378,18 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "lambda_eval_env", "_mask"]
+
+
+def _renamed(old: str, old_value: int | None, new_value: int) -> int:
+    """The value of a renamed parameter: the deprecated name's, with a warning, when it was given."""
+    if old_value is None:
+        return new_value
+    new = RENAMED_PARAMETERS[old]
+    logger.warning(
+        "SymVDSAC: %s is deprecated and will be removed in a future release; use %s=%r (the lambda controller's "
+        "evaluations, not EvalCallback's)",
+        old,
+        new,
+        old_value,
+    )
+    return old_value
