@@ -290,12 +290,14 @@ VALUE_RANGES: dict[str, Range] = {
     "eval_freq": _COUNT,
     "lambda_eval_freq": _COUNT,
     "n_eval_episodes": _COUNT,
+    "lambda_eval_episodes": _COUNT,
     "n_demo_episodes": _COUNT0,
     # run lengths and sizes (presets, the teacher trainer)
     "total_timesteps": _COUNT,
     "task_timesteps": _COUNT,
     "n_envs": _COUNT,
     "n_final_eval_episodes": _COUNT,
+    "checkpoint_freq": _COUNT0,
 }
 #: ``(smaller, larger)`` parameter pairs that must be ordered.
 ORDERED_PAIRS: tuple[tuple[str, str], ...] = (("batch_size", "buffer_size"), ("lambda_init", "lambda_max"))

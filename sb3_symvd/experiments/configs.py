@@ -113,15 +113,14 @@ class Preset:
     final_eval: bool = False  # after training, evaluate n_final_eval_episodes on the training distribution
 
     def __post_init__(self) -> None:
+        # run lengths and counts (VALUE_RANGES), also of every with_overrides copy
+        check_value_ranges({f.name: getattr(self, f.name) for f in dataclasses.fields(self)}, "preset")
         if self.checkpoint_freq and self.checkpoint_freq % self.eval_freq:
             # a checkpoint follows an evaluation, so that a resumed run's rows go on from one
             raise ValueError(
                 f"checkpoint_freq must be a multiple of eval_freq ({self.eval_freq} env steps), "
                 f"got {self.checkpoint_freq}"
             )
-
-    def __post_init__(self) -> None:  # run lengths and counts (VALUE_RANGES), also of every with_overrides copy
-        check_value_ranges({f.name: getattr(self, f.name) for f in dataclasses.fields(self)}, "preset")
 
     def teacher_for(self, task: str) -> dict[str, Any]:
         """The teacher spec of ``task``; ``ValueError`` when the preset has none for it."""
