@@ -18,6 +18,7 @@ import yaml
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
 from rl_zoo3.utils import ALGOS
 from stable_baselines3 import SAC
+from toy_env import ToyReachGraspEnv
 
 import sb3_symvd.envs  # noqa: F401  (registers the symvd/ ids)
 from sb3_symvd import SymVDSAC
@@ -307,3 +308,65 @@ def test_help_lists_the_plugin_defaults(capsys):
         main(["train", "--help"])
     text = capsys.readouterr().out
     assert "(default: both)" in text and "(default: paper)" in text and "``" not in text
+
+
+class FailsInLearnEnv(ToyReachGraspEnv):
+    """Raises ``error`` on its 20th step: a trial that fails inside ``learn``, after the model was built."""
+
+    def __init__(self, error: str = "ValueError", **kwargs):
+        super().__init__(**kwargs)
+        self.error, self.n_steps_taken = error, 0
+
+    def step(self, action):
+        self.n_steps_taken += 1  # over episodes (the toy env's own `steps` restarts at each reset)
+        if self.n_steps_taken == 20:
+            raise {"ValueError": ValueError, "RuntimeError": RuntimeError}[self.error]("simulated physics blow-up")
+        return super().step(action)
+
+
+@pytest.mark.parametrize("error", ["ValueError", "RuntimeError"])
+def test_optimize_reports_a_trial_that_failed_in_learn_as_failed_with_its_cause(tmp_path, capsys, error):
+    import gymnasium as gym
+
+    env_id = f"test_zoo/FailsIn{error}-v0"
+    if env_id not in gym.registry:
+        gym.register(env_id, entry_point=FailsInLearnEnv, kwargs={"error": error}, max_episode_steps=8)
+    entry = {"policy": "MlpPolicy", "n_timesteps": 100, "buffer_size": 200, "batch_size": 8, "distill": "none"}
+    entry.update(n_demo_episodes=0, policy_kwargs="dict(net_arch=[8])")
+    config = tmp_path / "symvd_sac.yml"
+    config.write_text(yaml.safe_dump({env_id: entry}))
+    logs = tmp_path / "logs"
+    command = ["optimize", "--algo", "symvd_sac", "--env", env_id, "-conf", str(config), "-f", str(logs)]
+    # rl-zoo3 alone counts a ValueError in learn as "pruned" and a RuntimeError skips the report
+    with pytest.raises(ZooRunError, match=rf"\(0 complete, 0 pruned, 1 failed\).*{error}: simulated physics"):
+        main([*command, *ZOO_FLAGS, *TRIAL_FLAGS, "--n-trials", "2"])
+    out = capsys.readouterr().out
+    assert "trials: 0 complete, 0 pruned, 1 failed" in out
+    assert f"trial 0 failed: {error}: simulated physics blow-up" in out
+    name = f"symvd_sac_{env_id.replace('/', '-')}"
+    study = optuna.load_study(study_name=name, storage=f"sqlite:///{logs}/symvd_sac/optuna.db")
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.FAIL]
+
+
+def test_the_early_check_resolves_teacher_files_env_ids_and_enjoy_folders(tmp_path):
+    logs = tmp_path / "logs"
+    config = small_config(tmp_path, teacher={"kind": "policy", "path": str(tmp_path / "missing.zip")})
+    with pytest.raises(
+        ZooConfigError, match=r"bad teacher spec teacher=.*: PolicyTeacher: no saved model at .*missing"
+    ):
+        main(["train", "--algo", "symvd_sac", "--env", ENV_ID, "-conf", str(config), "-f", str(logs)])
+    spec = {"kind": "world_bias", "bias": [0.5, 0.0], "teacher": {"kind": "policy", "path": "x.zip", "algo": "nope"}}
+    with pytest.raises(ZooConfigError, match=r"no saved model at x\.zip"):
+        main(["train", "--algo", "symvd_sac", "--env", ENV_ID, "-conf", str(small_config(tmp_path, teacher=spec))])
+    assert not logs.exists(), "a run folder was created"
+    with pytest.raises(ZooConfigError, match=r"--env 'symvd/Nope-v0' is not a registered .* did you mean 'symvd/"):
+        main(["train", "--algo", "symvd_sac", "--env", "symvd/Nope-v0", "-f", str(logs)])
+    with pytest.raises(ZooConfigError, match=r"enjoy: The .*empty.symvd_sac folder was not found"):
+        main(["enjoy", "--algo", "symvd_sac", "--env", ENV_ID, "-f", str(tmp_path / "empty")])
+    bad_env = subprocess.run(
+        [sys.executable, "-m", "sb3_symvd.zoo", "train", "--algo", "symvd_sac", "--env", "symvd/Nope-v0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert bad_env.returncode == 2 and bad_env.stderr.count("\n") == 1, bad_env.stderr

@@ -4,7 +4,7 @@ from sb3_symvd.teachers.base import ActionTransformTeacher, PlannerTeacher, Teac
 from sb3_symvd.teachers.evaluation import evaluate_teacher, make_seeded_vec_env
 from sb3_symvd.teachers.imperfect import ImperfectTeacher, calibrate
 from sb3_symvd.teachers.policy import PolicyTeacher
-from sb3_symvd.teachers.registry import TEACHER_KINDS, make_teacher, parse_teacher_spec
+from sb3_symvd.teachers.registry import TEACHER_KINDS, check_teacher_spec, make_teacher, parse_teacher_spec
 from sb3_symvd.teachers.symmetry_breaking import (
     MaskedTeacher,
     OrbitAveragedTeacher,
@@ -36,6 +36,7 @@ __all__ = [
     "make_seeded_vec_env",
     "make_teacher",
     "orbit_actions",
+    "check_teacher_spec",
     "parse_teacher_spec",
     "symmetry_breaking",
     "teacher_states",

@@ -63,6 +63,17 @@ def load_for_inference(algo_class: type[BaseAlgorithm], path: str | Path, **kwar
     return algo_class.load(path, **kwargs)
 
 
+def saved_model_path(path: str | Path) -> Path:
+    """The saved model ``path`` names (``teacher`` finds ``teacher.zip``, as SB3's ``load``); ``FileNotFoundError``
+    when there is none."""
+    found = Path(path)
+    if not found.exists() and found.with_suffix(".zip").exists():
+        found = found.with_suffix(".zip")
+    if not found.is_file():
+        raise FileNotFoundError(f"PolicyTeacher: no saved model at {path}")
+    return found
+
+
 def teacher_metadata_path(model_path: str | Path) -> Path:
     """Where the learned-teacher trainers record a model's algorithm and measured reward (``<model>.teacher.json``)."""
     path = Path(model_path)
@@ -108,11 +119,7 @@ class PolicyTeacher(Teacher):
         self.deterministic = deterministic
         self.metadata: dict[str, Any] = {}
         if isinstance(policy, str | Path):
-            path = Path(policy)
-            if not path.exists() and path.with_suffix(".zip").exists():
-                path = path.with_suffix(".zip")
-            if not path.exists():
-                raise FileNotFoundError(f"PolicyTeacher: no saved model at {policy}")
+            path = saved_model_path(policy)
             algo = algo or detect_algo(path)
             self.model: BaseAlgorithm | None = load_for_inference(algorithm_class(algo), path, device=device)
             sidecar = teacher_metadata_path(path)

@@ -23,7 +23,7 @@ from typing import Any
 
 from sb3_symvd.teachers.base import PlannerTeacher, Teacher
 from sb3_symvd.teachers.imperfect import ImperfectTeacher
-from sb3_symvd.teachers.policy import PolicyTeacher
+from sb3_symvd.teachers.policy import PolicyTeacher, algorithm_class, saved_model_path
 from sb3_symvd.teachers.vla import OpenVLAInProcess, VLAClient, VLATeacher
 from sb3_symvd.teachers.vla_mapping import VLAActionMapping
 from sb3_symvd.teachers.world_bias import WorldBiasTeacher
@@ -116,6 +116,19 @@ def parse_teacher_spec(spec: str | Mapping[str, Any]) -> tuple[str, dict[str, An
     if missing:
         raise ValueError(f"teacher kind {kind!r} needs {missing}")
     return kind, kwargs
+
+
+def check_teacher_spec(spec: str | Mapping[str, Any]) -> None:
+    """:func:`parse_teacher_spec`, plus what can be checked without building the teacher: a ``policy``'s saved
+    model exists and its ``algo`` is known (also inside ``world_bias``). Raises ``ValueError``, ``TypeError`` or
+    ``FileNotFoundError``."""
+    kind, kwargs = parse_teacher_spec(spec)
+    if kind == "policy":
+        saved_model_path(kwargs["path"])
+        if kwargs.get("algo") is not None:
+            algorithm_class(kwargs["algo"])
+    elif kind == "world_bias" and not isinstance(kwargs["teacher"], Teacher):
+        check_teacher_spec(kwargs["teacher"])
 
 
 def make_teacher(spec: Teacher | str | Mapping[str, Any], env: Any = None) -> Teacher:

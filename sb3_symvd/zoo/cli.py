@@ -16,6 +16,7 @@ Added on top of rl-zoo3:
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import importlib.util
 import sys
@@ -23,6 +24,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from functools import partial
 from types import SimpleNamespace
+from typing import Any
 
 from sb3_symvd.common.cli import HelpFormatter
 from sb3_symvd.extras import install_hint
@@ -100,6 +102,39 @@ def _loading_without_buffer(algo: str | None) -> Iterator[None]:
         ALGOS[algo] = algo_class
 
 
+def check_env_id(zoo_args: Sequence[str]) -> None:
+    """``--env`` must be a registered Gymnasium id (rl-zoo3 would raise a traceback later); with
+    ``--gym-packages`` the id may be registered by those packages, and rl-zoo3 checks it after importing them."""
+    import gymnasium as gym
+
+    env_id = _flag_value(zoo_args, "--env")
+    if env_id is None or env_id in gym.registry or _flag_value(zoo_args, "--gym-packages") is not None:
+        return
+    close = difflib.get_close_matches(env_id, list(gym.registry), n=3)
+    hint = f"did you mean {' or '.join(map(repr, close))}?" if close else "register it, or pass --gym-packages"
+    raise ZooConfigError(f"--env {env_id!r} is not a registered Gymnasium env id: {hint}")
+
+
+@contextmanager
+def _model_path_errors_as_config_errors() -> Iterator[None]:
+    """rl-zoo3's ``enjoy`` raises (a traceback, exit 1) when ``-f`` holds no run or no model: a one-line error."""
+    import rl_zoo3.enjoy
+
+    find = rl_zoo3.enjoy.get_model_path
+
+    def checked(*args: Any, **kwargs: Any) -> tuple[str, str, str]:
+        try:
+            return find(*args, **kwargs)
+        except (AssertionError, ValueError) as error:
+            raise ZooConfigError(f"enjoy: {error} (train one first, or pass -f/--exp-id of a run)") from None
+
+    rl_zoo3.enjoy.get_model_path = checked
+    try:
+        yield
+    finally:
+        rl_zoo3.enjoy.get_model_path = find
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Run ``train``, ``optimize`` or ``enjoy`` with ``argv`` (default: ``sys.argv[1:]``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -120,13 +155,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise ZooConfigError(str(error)) from None
     register(search_space)
     importlib.import_module("sb3_symvd.envs")  # registers the symvd/ env ids before rl-zoo3 checks --env
+    check_env_id(zoo_args)
 
     if command == "enjoy":
         from rl_zoo3.enjoy import enjoy
 
         if _flag_value(zoo_args, "-f", "--folder") is None:
             zoo_args += ["-f", "logs"]
-        with _handover(zoo_args), _loading_without_buffer(_flag_value(zoo_args, "--algo")):
+        algo = _flag_value(zoo_args, "--algo")
+        with _handover(zoo_args), _loading_without_buffer(algo), _model_path_errors_as_config_errors():
             enjoy()
         return
 

@@ -71,14 +71,15 @@ TEACHER_KEYS = ("teacher", "demo_teacher")
 
 
 def check_teacher(spec: Any, key: str = "teacher") -> None:
-    """Validate a teacher spec (nothing is built or loaded), so that a bad one fails before any env or model."""
-    from sb3_symvd.teachers import Teacher, parse_teacher_spec
+    """Validate a teacher spec (its kind, arguments and saved model file; nothing is built or loaded), so that a bad
+    one fails before any env or model."""
+    from sb3_symvd.teachers import Teacher, check_teacher_spec
 
     if spec is None or isinstance(spec, Teacher):
         return
     try:
-        parse_teacher_spec(spec)
-    except (ValueError, TypeError) as error:
+        check_teacher_spec(spec)
+    except (ValueError, TypeError, FileNotFoundError) as error:
         raise ZooConfigError(f"bad teacher spec {key}={spec!r} in the hyperparameters: {error}") from None
 
 
@@ -261,11 +262,14 @@ class ZooExperimentManager(ExperimentManager):
         trial.set_user_attr(WORKER_ATTR, this_process())  # lets the next worker fail this trial if we die
         try:
             return super().objective(trial)
-        except optuna.TrialPruned:
-            raise
-        except Exception as error:
-            trial.set_user_attr(ERROR_ATTR, f"{type(error).__name__}: {error}"[:500])  # failed, not stale
-            raise
+        except optuna.TrialPruned as pruned:
+            if pruned.__cause__ is None:
+                raise  # the pruner's decision
+            error = pruned.__cause__  # rl-zoo3 prunes a trial whose learn raised ValueError/AssertionError: it failed
+        except Exception as caught:  # noqa: BLE001 - any error fails the trial, with its cause recorded
+            error = caught
+        trial.set_user_attr(ERROR_ATTR, f"{type(error).__name__}: {error}"[:500])  # failed, not stale
+        raise error
 
     @contextmanager
     def _heartbeat_study(self) -> Iterator[None]:
@@ -293,15 +297,13 @@ class ZooExperimentManager(ExperimentManager):
         prepare_rdb_storage(self.storage)
         plots = not self.no_optim_plots
         self.no_optim_plots = True  # rl-zoo3 would open plotly figures; matplotlib images are saved below
-        stopped: ValueError | None = None
+        stopped: Exception | None = None
         try:
             with self._heartbeat_study():
                 super().hyperparameters_optimization()
-        except ValueError as error:
-            # a trial's ValueError stops the study; rl-zoo3 also asks for the best trial, which fails while none is
-            # complete (all pruned or failed): the report below says what happened
-            if self._load_study().get_trials(states=[TrialState.COMPLETE]):
-                raise
+        except Exception as error:  # noqa: BLE001 - reported below, after the study report is written
+            # a failed trial stops the study (Optuna re-raises its error); rl-zoo3 also asks for the best trial,
+            # which fails while none is complete (all pruned or failed): the report below says what happened
             stopped = error
         study = self._load_study()
         report = write_study_report(
@@ -313,6 +315,8 @@ class ZooExperimentManager(ExperimentManager):
             plots=plots,
         )
         print(report.summary())
+        reason = f"; the study stopped on: {type(stopped).__name__}: {stopped}" if stopped else ""
         if report.n_complete == 0:
-            reason = f"; the study stopped on: {type(stopped).__name__}: {stopped}" if stopped else ""
             raise ZooRunError(f"no trial of study {self.study_name!r} completed ({report.counts()}){reason}")
+        if stopped is not None:
+            raise ZooRunError(f"study {self.study_name!r} stopped early ({report.counts()}){reason}") from stopped

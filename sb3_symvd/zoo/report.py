@@ -182,6 +182,11 @@ def write_study_report(
         n_stale=sum(is_stale(t) for t in trials),
         n_running=sum(t.state == TrialState.RUNNING for t in trials),
     )
+    report.notes += [
+        f"trial {t.number} failed: {t.user_attrs[ERROR_ATTR]}"
+        for t in trials
+        if t.state == TrialState.FAIL and ERROR_ATTR in t.user_attrs
+    ]
     if report.n_complete == 0:
         report.notes.append("no complete trial yet: no best hyperparameters to write")
     else:
