@@ -263,21 +263,67 @@ def openvla_model_class(model_path: str) -> type:
 Handler = Callable[[dict[str, Any]], np.ndarray]
 
 
+#: Bodies above this many bytes get HTTP 413 without being read (a 224 x 224 RGB image is ~0.2 MB json-numpy).
+MAX_BODY_BYTES = 16 * 2**20
+#: Seconds a connection may stay silent mid-request before it is dropped: a half-sent request holds no thread.
+REQUEST_TIMEOUT_S = 10.0
+#: Connections the listening socket queues while the server accepts (Python's default of 5 resets clients when
+#: a few hundred connect at once); the kernel caps it at ``net.core.somaxconn``.
+LISTEN_BACKLOG = 1024
+
+
+class _ActHTTPServer(ThreadingHTTPServer):
+    request_queue_size = LISTEN_BACKLOG
+    daemon_threads = True
+
+
+def checked_request(payload: Any) -> dict[str, Any]:
+    """The request body with its fields checked (``ValueError`` naming the field otherwise): ``image`` a uint8
+    ``(H, W, 3)`` array (a nested list of integers in [0, 255] is converted), ``instruction`` a string,
+    ``unnorm_key`` a string or absent. ``observation`` is the handler's to check."""
+    if not isinstance(payload, dict) or "image" not in payload or "instruction" not in payload:
+        raise ValueError("body must be a JSON object with 'image' and 'instruction'")
+    if not isinstance(payload["instruction"], str):
+        raise ValueError(f"'instruction' must be a string, got {type(payload['instruction']).__name__}")
+    if payload.get("unnorm_key") is not None and not isinstance(payload["unnorm_key"], str):
+        raise ValueError(f"'unnorm_key' must be a string, got {type(payload['unnorm_key']).__name__}")
+    image = np.asarray(payload["image"])
+    integral = image.dtype == np.uint8 or (
+        image.dtype.kind in "iu" and image.size and 0 <= image.min() <= image.max() <= 255
+    )
+    if image.ndim != 3 or image.shape[-1] != 3 or not integral:
+        raise ValueError(f"'image' must be uint8 (H, W, 3), got {image.dtype} {image.shape}")
+    return {**payload, "image": image.astype(np.uint8, copy=False)}
+
+
 class ActServer:
     """A real HTTP server for the ``/act`` protocol on ``host:port`` (port 0 picks a free one), in a thread.
 
     Use as a context manager, or ``start()`` / ``stop()``; ``url`` is the base URL for ``VLAClient``.
-    Bad requests (not JSON, no ``image`` / ``instruction``, or a :class:`BadRequest` from the handler: a field it
-    needs is missing or malformed) get HTTP 400 with ``{"error": ...}``; other handler failures HTTP 500.
+    Bad requests (not JSON, fields failing :func:`checked_request`, or a :class:`BadRequest` from the handler: a
+    field it needs is missing or malformed) get HTTP 400 with ``{"error": ...}``; no ``Content-Length`` HTTP 411; a
+    body over ``max_body_bytes`` HTTP 413 (unread); a handler failure or a non-finite action HTTP 500. A connection
+    silent for ``timeout`` seconds mid-request is dropped; :data:`LISTEN_BACKLOG` connections may wait to be accepted.
     """
 
-    def __init__(self, handler: Handler, host: str = "127.0.0.1", port: int = 0):
+    def __init__(
+        self,
+        handler: Handler,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        max_body_bytes: int = MAX_BODY_BYTES,
+        timeout: float = REQUEST_TIMEOUT_S,
+    ):
         require(json_numpy)  # here, not in a request thread, where it would only reset the connection
         self.handler = handler
         self.n_requests = 0
-        server = self
+        self.max_body_bytes = max_body_bytes
+        server, server_timeout = self, timeout
 
         class _RequestHandler(BaseHTTPRequestHandler):
+            # socketserver's per-connection socket timeout: a stalled read raises, the connection is closed
+            timeout = server_timeout
+
             def log_message(self, *args) -> None:  # quiet
                 pass
 
@@ -293,12 +339,19 @@ class ActServer:
                 if self.path.rstrip("/") != "/act":
                     return self._answer(404, json.dumps({"error": f"unknown path {self.path}; POST /act"}))
                 server.n_requests += 1
+                length = self.headers.get("Content-Length", "")
+                if not length.isdigit():
+                    self.close_connection = True
+                    return self._answer(411, json.dumps({"error": "a Content-Length header is required"}))
+                if int(length) > server.max_body_bytes:
+                    self.close_connection = True  # the body is never read
+                    limit = f"the limit of {server.max_body_bytes} bytes"
+                    return self._answer(413, json.dumps({"error": f"body of {length} bytes is over {limit}"}))
                 try:
-                    payload = json_numpy.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))))
+                    payload = json_numpy.loads(self.rfile.read(int(length)))
                     if isinstance(payload, dict) and "encoded" in payload:
                         payload = json_numpy.loads(payload["encoded"])
-                    if not isinstance(payload, dict) or "image" not in payload or "instruction" not in payload:
-                        raise ValueError("body must be a JSON object with 'image' and 'instruction'")
+                    payload = checked_request(payload)
                 except (ValueError, TypeError) as error:
                     return self._answer(400, json.dumps({"error": f"bad request: {error}"}))
                 try:
@@ -307,10 +360,11 @@ class ActServer:
                     return self._answer(400, json.dumps({"error": f"bad request: {error}"}))
                 except Exception as error:  # noqa: BLE001 - reported to the client
                     return self._answer(500, json.dumps({"error": f"{type(error).__name__}: {error}"}))
+                if not np.all(np.isfinite(action)):
+                    return self._answer(500, json.dumps({"error": f"the handler's action is not finite: {action}"}))
                 self._answer(200, json_numpy.dumps(action))
 
-        self._httpd = ThreadingHTTPServer((host, port), _RequestHandler)
-        self._httpd.daemon_threads = True
+        self._httpd = _ActHTTPServer((host, port), _RequestHandler)
         self._thread: threading.Thread | None = None
 
     @property
