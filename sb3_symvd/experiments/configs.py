@@ -63,6 +63,9 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     # issue 15 (not in the paper): the three losses into the same equivariant student, with the learned teachers
     # (preset cpu_lightweight) and with them biased in the world frame (cpu_lightweight_world_bias)
     "orbit": ("orbit", "orbit_planar", "symvd", "naive_equi"),
+    # the paper's baseline experiment (Fig. results2): a VLA-style teacher on the front view, served over /act
+    # (preset cpu_vla); the orbit configurations do not apply to it (plan.check_orbit_teachers)
+    "vla_baseline": ("sac", "naive", "symvd", "naive_equi"),
 }
 
 #: Task name -> Gymnasium id, paper teacher reward (Appendix table): views of ``sb3_symvd.envs.TASK_TABLE``.
@@ -293,6 +296,23 @@ def _cpu_lightweight_world_bias_preset() -> Preset:
     return dataclasses.replace(lightweight, teachers=teachers)
 
 
+#: The VLA baseline's teachers: each task's TinyVLA (``python -m sb3_symvd.teachers train-vla``), served by
+#: ``python -m sb3_symvd.teachers serve --tiny-vla <VLA_TEACHERS_DIR>/<task>/tiny_vla.pt --port <port>`` on
+#: localhost (``results/vla_baseline/run_all.sh`` starts them), one port per task.
+VLA_TEACHERS_DIR = "results/vla_baseline/teacher"
+VLA_TEACHER_PORTS: dict[str, int] = {"block_pulling": 8761, "drawer_opening": 8762}
+
+
+def _cpu_vla_preset() -> Preset:
+    """The VLA baseline: the CPU preset with each task's TinyVLA teacher over HTTP (``vla_http`` on the port of
+    :data:`VLA_TEACHER_PORTS`; no fallback teacher), 100 demonstration episodes, the seven-task budgets."""
+    teachers = {
+        task: {"kind": "vla_http", "url": f"http://127.0.0.1:{port}"} for task, port in VLA_TEACHER_PORTS.items()
+    }
+    budgets = {task: SEVEN_TASK_TIMESTEPS[task] for task in VLA_TEACHER_PORTS}
+    return _cpu_with_task_teachers(teachers, 3000, task_timesteps=budgets)
+
+
 PRESETS = {
     "paper": _paper_preset,
     "cpu": _cpu_preset,
@@ -300,6 +320,7 @@ PRESETS = {
     "cpu_lightweight_world_bias": _cpu_lightweight_world_bias_preset,
     "cpu_world_bias": functools.partial(_teacher_bias_preset, "world"),
     "cpu_orientation_bias": functools.partial(_teacher_bias_preset, "orientation"),
+    "cpu_vla": _cpu_vla_preset,
 }
 
 

@@ -39,6 +39,28 @@ def check_teachers(preset: Preset, tasks: list[str]) -> None:
             raise ValueError(f"no teacher checkpoint for {task} at {path} (from {Path.cwd()}): {hint}")
 
 
+#: Teacher kinds that read the env's front view and instruction, not the student's observation.
+VLA_TEACHER_KINDS = ("vla_http", "vla_local")
+
+
+def check_orbit_teachers(preset: Preset, tasks: list[str], configs: list[str]) -> None:
+    """Fail before any run when an orbit configuration meets a VLA teacher: the orbit target queries the teacher on
+    the turned student observations ``L_g s``, and a VLA sees a fixed front-view image, not that observation."""
+    from sb3_symvd.symvd_sac.symvd_sac import ORBIT_MODES
+
+    orbit = [name for name in configs if get_configuration(name).distill in ORBIT_MODES]
+    for task in tasks if orbit else []:
+        spec = preset.teacher_for(task)
+        while isinstance(spec.get("teacher"), dict):  # a wrapper's spec: its base reads what the base reads
+            spec = spec["teacher"]
+        if spec.get("kind") in VLA_TEACHER_KINDS and not spec.get("send_observation", False):
+            raise ValueError(
+                f"configurations {orbit} do not apply to {task}'s {spec['kind']} teacher: orbit distillation queries "
+                "the teacher on turned copies of the student's observation, but a VLA sees the front-view image and "
+                "the instruction, not the student's view; leave them out (e.g. --configs sac naive symvd)"
+            )
+
+
 def plan_runs(
     experiment: str,
     tasks: list[str],
@@ -64,6 +86,7 @@ def plan_runs(
     if not tasks or not seeds:
         raise ValueError(f"need at least one task and one seed, got tasks={tasks} seeds={seeds}")
     check_teachers(preset, tasks)
+    check_orbit_teachers(preset, tasks, names)
     root = Path(out_dir) / "runs" / run_group
     return [
         RunSpec(

@@ -1,5 +1,5 @@
-"""Command line: ``python -m sb3_symvd.teachers {calibrate,train,train-all,evaluate,symmetry-breaking,export,serve}
-...`` (``--help`` on each)."""
+"""Command line: ``python -m sb3_symvd.teachers {calibrate,train,train-all,train-vla,evaluate,symmetry-breaking,export,
+serve} ...`` (``--help`` on each)."""
 
 from __future__ import annotations
 
@@ -141,6 +141,35 @@ def cmd_train_all(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_vla(args: argparse.Namespace) -> int:
+    from sb3_symvd.teachers.vla_training import train_tiny_vla
+
+    records = train_tiny_vla(
+        args.datasets,
+        args.out,
+        tasks=args.tasks,
+        threshold=args.threshold,
+        max_updates=args.max_updates,
+        eval_every=args.eval_every,
+        n_screen_episodes=args.screen_episodes,
+        n_final_episodes=args.final_episodes,
+        batch_size=args.batch_size,
+        learning_rate=args.learning_rate,
+        seed=args.seed,
+        env_kwargs=args.env_kwargs,
+        model_kwargs=args.model_kwargs,
+        progress_bar=True,
+        verbose=args.verbose,
+    )
+    keys = ("updates", "teacher_reward", "teacher_reward_std_error", "reached_threshold", "model_path")
+    _write(None, {task: {k: record[k] for k in keys} for task, record in records.items()})
+    missed = [task for task, record in records.items() if not record["reached_threshold"]]
+    if missed:
+        print(f"train-vla: {', '.join(missed)} did not reach the threshold {args.threshold}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     teacher = make_teacher(args.teacher)
     env = make_seeded_vec_env(args.env, args.n_envs, args.seed, args.env_kwargs)
@@ -191,6 +220,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
         handler = vla_handler(OpenVLAInProcess(args.openvla, device=args.device))
         what = f"OpenVLA {args.openvla}"
+    elif args.tiny_vla:
+        from sb3_symvd.teachers.tiny_vla import TinyVLA
+
+        handler = vla_handler(TinyVLA.load(args.tiny_vla))
+        what = f"TinyVLA {args.tiny_vla}"
     elif args.policy:
         from sb3_symvd.teachers.policy import PolicyTeacher
 
@@ -274,6 +308,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train_all)
 
     p = sub.add_parser(
+        "train-vla",
+        formatter_class=HelpFormatter,
+        help="fine-tune a TinyVLA by behaviour cloning on LeRobot exports, one teacher per task at the threshold",
+    )
+    p.add_argument("--datasets", nargs="+", required=True, help="LeRobot dataset roots (from `export`)")
+    p.add_argument("--out", required=True, help="root of <task>/tiny_vla.pt, their sidecars and train_state.pt")
+    p.add_argument("--tasks", nargs="+", default=None, help="tasks evaluated (default: those of the datasets)")
+    p.add_argument("--env-kwargs", type=_json, default={"obs_size": 64, "max_episode_steps": 50}, help="JSON")
+    p.add_argument("--model-kwargs", type=_json, default={}, help="JSON, e.g. '{\"image_size\": 64}'")
+    p.add_argument("--threshold", type=float, default=0.4, help="confirmed reward that settles a task")
+    p.add_argument("--max-updates", type=int, default=20_000, help="most gradient updates")
+    p.add_argument("--eval-every", type=int, default=1_000, help="updates between screening evaluations")
+    p.add_argument("--screen-episodes", type=int, default=10, help="episodes per screen")
+    p.add_argument("--final-episodes", type=int, default=100, help="episodes of a confirmation")
+    p.add_argument("--batch-size", type=int, default=64, help="frames per update")
+    p.add_argument("--learning-rate", type=float, default=3e-4, help="Adam learning rate")
+    p.add_argument("--seed", type=int, default=0, help="seed of the model, batches and evaluation episodes")
+    p.add_argument("--verbose", type=int, default=1, help="print every evaluation")
+    p.set_defaults(func=cmd_train_vla)
+
+    p = sub.add_parser(
         "evaluate", formatter_class=HelpFormatter, help="mean reward of any teacher (make_teacher spec) over N episodes"
     )
     _add_env_arguments(p)
@@ -312,6 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     group = p.add_mutually_exclusive_group(required=True)
     group.add_argument("--openvla", help="OpenVLA checkpoint directory (in-process, needs transformers + GPU)")
+    group.add_argument("--tiny-vla", help="TinyVLA checkpoint (.pt from train-vla)")
     group.add_argument("--policy", help="saved SB3 model; clients send their observation")
     group.add_argument("--planner-env", help="environment id of a planner stand-in (protocol demo)")
     p.add_argument("--env-kwargs", type=_json, default={}, help="JSON kwargs of the planner stand-in's env")
