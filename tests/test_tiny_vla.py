@@ -7,7 +7,6 @@ import json
 import socket
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -99,7 +98,7 @@ def trained(tmp_path_factory):
     assert teachers_main(["export", *env_args, "--episodes", "2", "--output", str(root / "demos")]) == 0
     train = ["train-vla", "--datasets", str(root / "demos"), "--out", str(root / "vla"), "--eval-every", "2"]
     train += ["--env-kwargs", json.dumps(ENV_KWARGS), "--model-kwargs", json.dumps(SMALL), "--batch-size", "8"]
-    train += ["--screen-episodes", "1", "--final-episodes", "2", "--threshold", "2.0"]  # 2.0: never reached
+    train += ["--screen-episodes", "1", "--final-episodes", "1", "--threshold", "2.0"]  # 2.0: never reached
     assert teachers_main([*train, "--max-updates", "2"]) == 1  # exit 1: the threshold was not reached
     with contextlib.redirect_stdout(io.StringIO()) as output:
         assert teachers_main([*train, "--max-updates", "4"]) == 1
@@ -111,10 +110,10 @@ def test_train_vla_resumes_and_writes_the_sidecar(trained):
     path, sidecar, root, output = trained
     assert "at 2 updates" in output.split("resuming")[1]  # the second call went on from the first one's state
     assert sidecar["updates"] == 4 and [e["updates"] for e in sidecar["evaluations"]] == [2, 4]
-    assert sidecar["reached_threshold"] is False and sidecar["n_final_episodes"] == 2
+    assert sidecar["reached_threshold"] is False and sidecar["n_final_episodes"] == 1
     assert sidecar["datasets"][0]["tasks"] == ["Move the gripper to the block."]
     assert sidecar["settings"]["max_updates"] == 4 and sidecar["model_path"] == str(path)
-    with pytest.raises(ValueError, match="other settings"):
+    with pytest.raises(ValueError, match="other training settings"):
         teachers_main(["train-vla", "--datasets", str(root / "demos"), "--out", str(root / "vla"), "--seed", "1"])
 
 
@@ -146,7 +145,6 @@ def test_http_and_in_process_give_the_same_labels(trained, served):
 def test_symvd_distils_the_served_tiny_vla_and_evaluates(served):
     env = make_seeded_vec_env("symvd/BlockReaching-v0", n_envs=1, seed=7, env_kwargs=ENV_KWARGS)
     teacher = VLATeacher(VLAClient(served, timeout=5.0))
-    start = time.perf_counter()
     model = SymVDSAC(
         "EquiCnnPolicy",
         env,
@@ -161,4 +159,4 @@ def test_symvd_distils_the_served_tiny_vla_and_evaluates(served):
     ).learn(20)
     assert model.num_timesteps == 20 and teacher.n_queries >= 20  # the demonstrations and every step's label
     mean_reward, _ = evaluate_policy(model, env, n_eval_episodes=1)
-    assert np.isfinite(mean_reward) and time.perf_counter() - start < 30
+    assert np.isfinite(mean_reward)

@@ -12,6 +12,7 @@ from sb3_symvd.teachers.symmetry_breaking import (
     symmetry_breaking,
     teacher_states,
 )
+from sb3_symvd.teachers.tiny_vla import TinyVLA
 from sb3_symvd.teachers.vla import ActServer, OpenVLAInProcess, VLAClient, VLATeacher
 from sb3_symvd.teachers.vla_mapping import VLAActionMapping
 from sb3_symvd.teachers.world_bias import WorldBiasTeacher
@@ -27,6 +28,7 @@ __all__ = [
     "PlannerTeacher",
     "PolicyTeacher",
     "Teacher",
+    "TinyVLA",
     "VLAActionMapping",
     "VLAClient",
     "VLATeacher",

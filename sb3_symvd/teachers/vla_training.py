@@ -10,8 +10,8 @@ confirmation that reaches ``threshold`` settles the task: the model as it is the
 ``<out>/<task>/tiny_vla.pt`` with its sidecar ``tiny_vla.teacher.json``. Training ends when every task is settled or
 after ``max_updates``; then each unsettled task gets the last model, measured over ``n_final_episodes``
 (``reached_threshold`` false in its sidecar). ``<out>/train_state.pt`` holds the whole training state (weights,
-optimizer, random generators, evaluations) after each evaluation round: rerunning the same command resumes there
-(``max_updates`` may grow; the other settings must be the same).
+optimizer, random generators, evaluations) after each evaluation round: rerunning the command resumes there, with
+the same data, model and optimisation settings (the budget and the evaluation schedule may change).
 """
 
 from __future__ import annotations
@@ -138,20 +138,25 @@ def train_tiny_vla(
     keys = [_task(name).key for name in tasks] if tasks else tasks_of(demos.instructions)
     if not keys:
         raise ValueError(f"no task of the package has its instruction in {datasets}; pass tasks")
-    settings = {
+    # what shapes the training path (a resumed run must have the same) and the evaluation schedule (it may change:
+    # evaluations draw no training randomness, so a longer budget or a sparser screen goes on along the same path)
+    training = {
         "datasets": [str(d) for d in datasets],
-        "tasks": keys,
-        "threshold": threshold,
-        "eval_every": eval_every,
-        "n_screen_episodes": n_screen_episodes,
-        "screen_margin": screen_margin,
-        "n_final_episodes": n_final_episodes,
         "batch_size": batch_size,
         "learning_rate": learning_rate,
         "augment_pad": augment_pad,
         "seed": seed,
-        "env_kwargs": env_kwargs,
         "model_kwargs": model_kwargs,
+    }
+    schedule = {
+        "tasks": keys,
+        "threshold": threshold,
+        "max_updates": max_updates,
+        "eval_every": eval_every,
+        "n_screen_episodes": n_screen_episodes,
+        "screen_margin": screen_margin,
+        "n_final_episodes": n_final_episodes,
+        "env_kwargs": env_kwargs,
     }
     th.manual_seed(seed)
     model = TinyVLA.for_dataset({DEFAULT_UNNORM_KEY: demos.action_stats}, **model_kwargs).train()
@@ -162,14 +167,17 @@ def train_tiny_vla(
     state_path = out / STATE_NAME
     if state_path.exists():
         saved = th.load(state_path, map_location="cpu", weights_only=True)
-        if saved["settings"] != json.loads(json.dumps(settings)):
+        if saved["training"] != json.loads(json.dumps(training)):
             raise ValueError(
-                f"{state_path} holds a run with other settings ({saved['settings']}): use another out folder"
+                f"{state_path} holds a run with other training settings ({saved['training']}): use another out folder"
             )
         model.load_state_dict(saved["model"])
         optimizer.load_state_dict(saved["optimizer"])
         generator.set_state(saved["generator"])
+        th.set_rng_state(saved["torch_rng"])  # the Transformer layer's dropout
         state = saved["state"]
+        for key in keys:
+            state["evaluations"].setdefault(key, [])
         if verbose:
             print(f"resuming {state_path} at {state['updates']} updates (settled: {sorted(state['settled'])})")
     out.mkdir(parents=True, exist_ok=True)
@@ -205,7 +213,7 @@ def train_tiny_vla(
             "n_frames": len(demos.instructions),
             "vla_action_mapping": demos.mapping,
             "model_config": {k: v for k, v in model.config.items() if k != "vocabulary"},
-            "settings": {**settings, "max_updates": max_updates},
+            "settings": {**training, **schedule},
             "train_cpu_s": state["cpu_s"] + time.process_time() - cpu_start,
             "model_path": str(path),
         }
@@ -251,10 +259,11 @@ def train_tiny_vla(
             cpu_start = time.process_time()
             _save_atomically(
                 {
-                    "settings": settings,
+                    "training": training,
                     "model": model.state_dict(),
                     "optimizer": optimizer.state_dict(),
                     "generator": generator.get_state(),
+                    "torch_rng": th.get_rng_state(),
                     "state": state,
                 },
                 state_path,
