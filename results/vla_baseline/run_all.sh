@@ -11,6 +11,7 @@ set -u
 cd "$(git rev-parse --show-toplevel)"
 TASKS=${TASKS:-block_pulling drawer_opening}
 WORKERS=${WORKERS:-1}
+SEEDS=${SEEDS:-3}
 OUT=results/vla_baseline
 servers=()
 stop_servers() { for pid in "${servers[@]}"; do kill "$pid" 2>/dev/null; wait "$pid" 2>/dev/null; done; }
@@ -33,7 +34,7 @@ sys.exit('the TinyVLA server of $task did not open port $port')" || exit 2
 done
 run() {  # tasks, then the extra arguments
   OMP_NUM_THREADS=1 python -m sb3_symvd.experiments run --experiment vla_baseline --preset cpu_vla --tasks $1 \
-    --seeds 3 --workers "$WORKERS" --display plain --out "$OUT" "${@:2}" || exit $?
+    --seeds "$SEEDS" --workers "$WORKERS" --display plain --out "$OUT" "${@:2}" || exit $?
 }
 commit() {  # the CSV, figures and tables written so far, and the finished runs' markers
   files=$(git ls-files --others --modified --exclude-standard "$OUT" | grep -E '\.(csv|md|png)$')
