@@ -79,6 +79,9 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     # variants of its demonstrations; phase 1 is the comparison itself
     "reference_phase0": ("symvd", "equi_sac", "symvd_success_demos", "symvd_demo_bc"),
     "reference": ("naive", "naive_equi", "symvd", "orbit_planar", "equi_sac"),
+    # the paper's baseline experiment (Fig. results2): a VLA-style teacher on the front view, served over /act
+    # (preset cpu_vla); the orbit configurations do not apply to it (plan.check_orbit_teachers)
+    "vla_baseline": ("sac", "naive", "symvd", "naive_equi"),
 }
 
 #: Task name -> Gymnasium id, paper teacher reward (Appendix table): views of ``sb3_symvd.envs.TASK_TABLE``.
@@ -358,6 +361,23 @@ def _reference_preset() -> Preset:
     )
 
 
+#: The VLA baseline's teachers: each task's TinyVLA (``python -m sb3_symvd.teachers train-vla``), served by
+#: ``python -m sb3_symvd.teachers serve --tiny-vla <VLA_TEACHERS_DIR>/<task>/tiny_vla.pt --port <port>`` on
+#: localhost (``results/vla_baseline/run_all.sh`` starts them), one port per task.
+VLA_TEACHERS_DIR = "results/vla_baseline/teacher"
+VLA_TEACHER_PORTS: dict[str, int] = {"block_pulling": 8761, "drawer_opening": 8762}
+
+
+def _cpu_vla_preset() -> Preset:
+    """The VLA baseline: the CPU preset with each task's TinyVLA teacher over HTTP (``vla_http`` on the port of
+    :data:`VLA_TEACHER_PORTS`; no fallback teacher), 100 demonstration episodes, the seven-task budgets."""
+    teachers = {
+        task: {"kind": "vla_http", "url": f"http://127.0.0.1:{port}"} for task, port in VLA_TEACHER_PORTS.items()
+    }
+    budgets = {task: SEVEN_TASK_TIMESTEPS[task] for task in VLA_TEACHER_PORTS}
+    return _cpu_with_task_teachers(teachers, 3000, task_timesteps=budgets)
+
+
 PRESETS = {
     "paper": _paper_preset,
     "cpu": _cpu_preset,
@@ -366,6 +386,7 @@ PRESETS = {
     "cpu_world_bias": functools.partial(_teacher_bias_preset, "world"),
     "cpu_orientation_bias": functools.partial(_teacher_bias_preset, "orientation"),
     "reference": _reference_preset,
+    "cpu_vla": _cpu_vla_preset,
 }
 
 
