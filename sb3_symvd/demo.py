@@ -35,16 +35,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    preset = get_preset("cpu")
-    preset = preset.with_overrides(
-        {
-            "total_timesteps": args.steps,
-            "eval_freq": args.eval_freq,
-            "algo_kwargs.n_demo_episodes": args.demo_episodes,
-        }
-    )
-    (spec,) = plan_runs("demo", [args.task], [args.seed], preset, args.out, configs=[args.config])
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    overrides = {"total_timesteps": args.steps, "eval_freq": args.eval_freq}
+    try:  # bad input (an unknown --config, --steps 0): one line and exit 2, before anything is built
+        preset = get_preset("cpu").with_overrides({**overrides, "algo_kwargs.n_demo_episodes": args.demo_episodes})
+        (spec,) = plan_runs("demo", [args.task], [args.seed], preset, args.out, configs=[args.config])
+    except ValueError as error:
+        parser.exit(2, f"{parser.prog}: error: {error}\n")
     spec = dataclasses.replace(spec, run_dir=str(Path(args.out) / "run"))  # one run: no sweep folder tree
     print(f"Training {args.config} on {args.task} for {args.steps} steps (CPU preset, {spec.run_dir}) ...", flush=True)
     summary = run_one(spec)

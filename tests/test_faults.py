@@ -21,6 +21,7 @@ import yaml
 from toy_env import ToyReachGraspEnv
 
 from sb3_symvd.experiments import get_preset, plan_runs, runs, sweep
+from sb3_symvd.experiments.cli import exit_status
 from sb3_symvd.experiments.locks import RunLock, RunLocked, holder, is_alive, this_process
 
 TESTS = Path(__file__).resolve().parent
@@ -172,6 +173,28 @@ def test_a_run_written_by_a_live_process_is_skipped_and_a_dead_owner_is_taken_ov
         owner.wait()
     report = sweep([spec], workers=1, log=lambda _: None)  # the owner is dead: its lock is taken over
     assert report.completed == [spec.name] and not spec.lock_path.exists()
+
+
+@pytest.mark.parametrize("backend", ["local", "serial"])
+def test_a_run_locked_after_the_sweep_found_it_free_is_busy_not_failed(tmp_path, backend):
+    """Two sweeps on one --out folder: the other one takes the run's lock between this sweep's check and its
+    worker's start. The run is busy (CLI exit 3), not a failure (exit 1), and is not retried."""
+    (spec,) = tiny_specs(tmp_path, "toy_env:ToyReachGraspEnv")
+    owner = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+
+    def take_lock_once_planned(line: str) -> None:
+        if line.startswith("attempt 1"):  # after the sweep's own check found no owner
+            spec.path.mkdir(parents=True, exist_ok=True)
+            spec.lock_path.write_text(json.dumps({**this_process(), "pid": owner.pid, "started": None}))
+
+    try:
+        report = sweep([spec], backend=backend, workers=1, retries=1, log=take_lock_once_planned)
+    finally:
+        owner.kill()
+        owner.wait()
+    assert list(report.busy) == [spec.name] and not report.failed and report.attempts[spec.name] == 1
+    assert f"pid {owner.pid}" in report.busy[spec.name] and exit_status(report) == 3
+    assert not list(spec.path.glob("attempt_*.error"))
 
 
 def test_a_queued_run_that_another_sweep_finished_meanwhile_is_not_redone(tmp_path):
@@ -344,3 +367,45 @@ def test_soak_resident_memory_stays_flat_once_the_buffer_is_full(capsys):
     assert len(after_full) >= 4, f"the buffer was full for too little of the run:\n{curve}"
     growth = max(after_full[1:]) - after_full[0]  # from the first sample with a full buffer
     assert growth < max(50.0, 0.05 * after_full[0]), f"resident memory grew by {growth:.1f} MB:\n{curve}"
+
+
+# ------------------------------------------------------------------------------ clear errors, not tracebacks (issue 27)
+ENV_ID = "symvd/BlockReaching-v0"
+
+
+def test_clear_errors_of_the_command_lines_are_one_line(tmp_path):
+    def run(*command: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", *command], env=ENV, capture_output=True, text=True, timeout=240)
+
+    closed_port = json.dumps({"kind": "vla_http", "url": "http://127.0.0.1:9", "retries": 0})  # port 9: discard
+    cases = [
+        (run("sb3_symvd.demo", "--config", "/x.yml", "--out", str(tmp_path / "demo")), 2, "Unknown configuration"),
+        (run("sb3_symvd.teachers", "serve", "--planner-env", ENV_ID, "--port", "99999"), 2, "port 0-65535"),
+        (
+            run("sb3_symvd.teachers", "evaluate", "--env", ENV_ID, "--episodes", "1", "--teacher", closed_port),
+            1,
+            "failed: VLA server at http://127.0.0.1:9/act failed",
+        ),
+        (run("sb3_symvd.experiments", "run", "--tasks", "nonexistent", "--out", str(tmp_path / "s")), 2, "nonexistent"),
+    ]
+    for done, code, message in cases:
+        assert done.returncode == code and "Traceback" not in done.stderr, done.stderr
+        assert message in done.stderr.strip().splitlines()[-1], done.stderr
+    assert not (tmp_path / "demo").exists() and not (tmp_path / "s").exists()
+
+
+def test_load_names_the_missing_file_and_a_cuda_fallback_is_said_at_verbose_1(tmp_path, capsys):
+    from sb3_symvd import SymVDSAC
+
+    with pytest.raises(FileNotFoundError, match=r"SymVDSAC.load: no saved model at .*none\.zip$"):
+        SymVDSAC.load(tmp_path / "none.zip")
+    if torch_cuda_available():
+        pytest.skip("CUDA is available: nothing falls back")
+    SymVDSAC("MlpPolicy", ToyReachGraspEnv(), teacher=None, device="cuda", verbose=1, distill="none")
+    assert "device='cuda' requested but CUDA is not available: using cpu" in capsys.readouterr().out
+
+
+def torch_cuda_available() -> bool:
+    import torch as th
+
+    return th.cuda.is_available()

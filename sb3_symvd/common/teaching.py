@@ -24,7 +24,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import warnings
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -362,6 +364,9 @@ class TeachingMixin:
         """SB3's ``load``, with an empty teacher-labelled buffer cut to one row per env: SB3's ``_setup_model``
         allocates ``buffer_size`` rows, which ``predict`` never uses; ``learn`` grows it to the run
         (:meth:`_right_size_buffer`) and ``load_replay_buffer`` replaces it."""
+        path = args[0] if args else kwargs.get("path")
+        if isinstance(path, str | os.PathLike) and not any(Path(p).exists() for p in (path, f"{path}.zip")):
+            raise FileNotFoundError(f"{cls.__name__}.load: no saved model at {path}")  # SB3 would name {path}.zip
         model = super().load(*args, **kwargs)  # type: ignore[misc]
         if isinstance(model.replay_buffer, TeacherLabelled) and model.replay_buffer.size() == 0:
             model.replay_buffer.right_size(1)

@@ -16,7 +16,7 @@ from sb3_symvd.experiments.configs import (
     get_configuration,
     get_experiment,
 )
-from sb3_symvd.experiments.runs import PROGRESS_COLUMNS, RunSpec
+from sb3_symvd.experiments.runs import PROGRESS_COLUMNS, RunSpec, env_id_for
 
 #: Columns of the tidy CSV of a sweep: the progress columns plus the experiment and the run's teacher reward.
 RESULT_COLUMNS = ("experiment", *PROGRESS_COLUMNS, "teacher_reward")
@@ -56,13 +56,19 @@ def plan_runs(
     (``naive`` is in ``distillation`` and ``adaptive``) share its runs; a different training setup (the restricted
     initial configurations of the generalisation test) needs its own ``run_group``. ``configs`` defaults to the
     experiment's configurations (:data:`EXPERIMENTS`). Each run gets the preset's settings for its task
-    (:meth:`Preset.for_task`: its own budget); every task's teacher is checked first (:func:`check_teachers`).
+    (:meth:`Preset.for_task`: its own budget); every task's env id and teacher are checked first
+    (:func:`check_teachers`).
     """
     names = list(configs) if configs else list(get_experiment(experiment))
     for name in names:
         get_configuration(name)  # fail early on a typo
     if not tasks or not seeds:
         raise ValueError(f"need at least one task and one seed, got tasks={tasks} seeds={seeds}")
+    for task in tasks:  # here, not in a worker after the sweep has started
+        try:
+            env_id_for(task)
+        except ImportError as error:
+            raise ValueError(f"task {task!r}: cannot import its module ({error})") from None
     check_teachers(preset, tasks)
     root = Path(out_dir) / "runs" / run_group
     return [

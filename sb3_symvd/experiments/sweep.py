@@ -2,7 +2,8 @@
 
 Resuming: a run whose ``done.json`` exists is skipped, so re-running an interrupted sweep picks up where it stopped
 (an unfinished run restarts from scratch). A run that another live process is writing (its ``owner.lock``, see
-:mod:`sb3_symvd.experiments.locks`) is skipped as busy; the lock of a dead process is taken over.
+:mod:`sb3_symvd.experiments.locks`) is skipped as busy, also when it took the lock after this sweep found the run free
+(two sweeps sharing ``--out``); the lock of a dead process is taken over.
 
 Failures: every failed attempt leaves ``attempt_<k>.error`` (the traceback) in the run's directory; a failed run is
 retried up to ``retries`` times and, if it still fails, listed in the :class:`SweepReport` (and by the CLI, which
@@ -37,6 +38,7 @@ from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from sb3_symvd.experiments.estimate import CostModel, estimate_text
+from sb3_symvd.experiments.locks import RunLocked
 from sb3_symvd.experiments.monitor import PlainDisplay, RichDisplay, SweepMonitor, make_display
 from sb3_symvd.experiments.runs import RunSpec, run_one
 
@@ -125,6 +127,8 @@ def _worker_main(spec: RunSpec, results: Connection, parent_pid: int) -> None:
     th.set_num_threads(1)
     try:
         results.send(("ok", run_one(spec)))
+    except RunLocked as error:
+        results.send(("busy", str(error)))
     except BaseException as error:  # noqa: BLE001 - every failure goes back to the sweep
         results.send(("error", *_describe(error)))
     finally:
@@ -224,8 +228,15 @@ def _outcome(worker: _Worker) -> Outcome:
         )
     if worker.message[0] == "ok":
         return worker.message[1]
+    if worker.message[0] == "busy":
+        return Busy(worker.message[1])
     _, message, text = worker.message
     return _RemoteError(message, text)
+
+
+class Busy(Exception):
+    """Another live process took the run's lock after this sweep found it free (two sweeps sharing ``--out``): the
+    run is booked as busy, not failed, and not retried."""
 
 
 class _RemoteError(Exception):
@@ -245,6 +256,8 @@ def run_serial(
         on_start(spec)
         try:
             yield spec, run_one(spec)
+        except RunLocked as error:
+            yield spec, Busy(str(error))
         except KeyboardInterrupt:
             spec.lock_path.unlink(missing_ok=True)
             yield spec, Interrupted("stopped by Ctrl-C")
@@ -377,6 +390,9 @@ def _record(
     if isinstance(outcome, Interrupted):
         report.interrupted.append(spec.name)
         line = f"  interrupted {spec.name} ({outcome}); it restarts from scratch on the next run"
+    elif isinstance(outcome, Busy):
+        report.busy[spec.name] = str(outcome)
+        line = f"  busy   {spec.name}: {outcome} (skipped; rerun once it has finished)"
     elif isinstance(outcome, BaseException):
         message, text = _describe(outcome)
         spec.path.mkdir(parents=True, exist_ok=True)

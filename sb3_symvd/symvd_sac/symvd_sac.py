@@ -192,6 +192,8 @@ class SymVDSAC(TeachingMixin, AtomicSaveMixin, DistilledSAC):
             device=device,
             _init_setup_model=False,
         )
+        if verbose >= 1 and str(device).startswith("cuda") and self.device.type != "cuda":
+            print(f"{type(self).__name__}: device={device!r} requested but CUDA is not available: using {self.device}")
         self.distill = distill
         self.distill_mask = None if distill_mask is None else [float(m) for m in distill_mask]
         self.lambda_schedule = lambda_schedule

@@ -14,7 +14,15 @@ import sb3_symvd  # noqa: F401  (registers the environments)
 from sb3_symvd.common.cli import HelpFormatter, plain
 from sb3_symvd.teachers.evaluation import evaluate_teacher, make_seeded_vec_env
 from sb3_symvd.teachers.imperfect import BIAS_MODES, CALIBRATABLE, ImperfectTeacher, calibrate
-from sb3_symvd.teachers.registry import make_teacher, parse_teacher_spec
+from sb3_symvd.teachers.registry import check_teacher_spec, make_teacher
+from sb3_symvd.teachers.vla import VLAServerError
+
+
+def _port(text: str) -> int:
+    port = int(text) if text.isdigit() else -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port 0-65535, got {text!r}")
+    return port
 
 
 def _json(text: str | None) -> dict[str, Any]:
@@ -318,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-size", type=int, default=1, help="actions per answer (planner stand-in)")
     p.add_argument("--device", default="cuda:0", help="torch device of --openvla")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on")
-    p.add_argument("--port", type=int, default=8000, help="port to listen on (0: a free one)")
+    p.add_argument("--port", type=_port, default=8000, help="port to listen on (0: a free one)")
     p.set_defaults(func=cmd_serve)
     return parser
 
@@ -333,8 +341,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "teacher", None) is not None:
         try:
-            parse_teacher_spec(args.teacher)
-        except ValueError as error:
+            check_teacher_spec(args.teacher)
+        except (ValueError, TypeError, FileNotFoundError) as error:
             raise BadInput(str(error)) from None
     return args.func(args)
 
@@ -346,6 +354,6 @@ if __name__ == "__main__":
     except BadInput as error:
         print(f"{command}: error: {error}", file=sys.stderr)
         sys.exit(2)
-    except (ValueError, FileNotFoundError) as error:  # found by the job itself: it failed
+    except (ValueError, OSError, VLAServerError) as error:  # found by the job itself (a closed port): it failed
         print(f"{command}: failed: {error}", file=sys.stderr)
         sys.exit(1)
