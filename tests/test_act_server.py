@@ -90,7 +90,7 @@ def test_an_image_sent_as_a_plain_list_reaches_the_handler_as_uint8():
 def test_a_non_finite_action_is_answered_500_with_the_reason():
     with ActServer(lambda payload: np.array([0.0, np.nan, 0, 0, 0, 0, 1])) as server:
         answer = post(server.url, {"image": IMAGE, "instruction": "grasp"})
-    assert answer.status_code == 500 and "action is not finite" in answer.json()["error"]
+    assert answer.status_code == 500 and "action is non-finite" in answer.json()["error"]
 
 
 @pytest.mark.slow

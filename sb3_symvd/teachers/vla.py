@@ -361,7 +361,7 @@ class ActServer:
                 except Exception as error:  # noqa: BLE001 - reported to the client
                     return self._answer(500, json.dumps({"error": f"{type(error).__name__}: {error}"}))
                 if not np.all(np.isfinite(action)):
-                    return self._answer(500, json.dumps({"error": f"the handler's action is not finite: {action}"}))
+                    return self._answer(500, json.dumps({"error": f"the handler's action is non-finite: {action}"}))
                 self._answer(200, json_numpy.dumps(action))
 
         self._httpd = _ActHTTPServer((host, port), _RequestHandler)
