@@ -34,7 +34,7 @@ def _stored(buffer):
 @pytest.mark.parametrize("buffer_size", [1_000, 50])
 def test_learn_allocates_the_run_bound_capped_by_buffer_size(buffer_size):
     model = _model(buffer_size)
-    assert model.replay_buffer.buffer_size == buffer_size  # SB3 allocates the cap up front
+    assert model.replay_buffer.buffer_size == 1  # one row until learn knows the run
     model.learn(40)
     bound = 40 + 1 + DEMOS * LIMIT  # learn steps + one rollout of overshoot + demonstrations (<= 8 steps each)
     buffer = model.replay_buffer
@@ -79,7 +79,7 @@ def test_several_envs_count_transitions_of_all_envs():
     assert not model.replay_buffer.full
 
 
-def test_without_a_known_episode_limit_the_buffer_is_not_shrunk():
+def test_without_a_known_episode_limit_the_buffer_gets_its_full_size():
     model = _model(env=_env(time_limit=False)).learn(40)
     assert model.replay_buffer.buffer_size == 1_000
 

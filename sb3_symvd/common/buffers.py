@@ -187,6 +187,8 @@ class TeacherLabelled:
         self.teacher_actions = np.full((self.buffer_size, self.n_envs, self.action_dim), np.nan, dtype=np.float32)
         self.is_demo = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
         self.max_buffer_size = self.buffer_size  # rows per env, the capacity asked for (``right_size`` bound)
+        #: Grow (``_grow_for_add``) instead of wrapping until :meth:`right_size` fits the buffer to a run.
+        self.grow_on_add = False
         self._last_done = np.ones(self.n_envs, dtype=bool)  # whether each env's last stored row ended its episode
         self._staged: tuple[np.ndarray | None, bool] | None = None
 
@@ -223,6 +225,7 @@ class TeacherLabelled:
         is_demo: bool | None = None,
     ) -> None:
         """SB3's ``add`` plus the teacher label of ``obs``; without explicit labels the staged ones are used."""
+        self._grow_for_add()
         if teacher_action is None and is_demo is None and self._staged is not None:
             teacher_action, is_demo = self._staged
         self._staged = None
@@ -322,6 +325,7 @@ class TeacherLabelled:
         """
         if expected_transitions < 1:
             raise ValueError(f"expected_transitions must be >= 1, got {expected_transitions}")
+        self.grow_on_add = False
         spare = int(self.optimize_memory_usage)  # the row holding the pending next observation
         stored = self.buffer_size - spare if self.full else self.pos  # transitions per env
         rows = min(self.max_buffer_size, math.ceil(expected_transitions / self.n_envs) + spare)
@@ -340,6 +344,19 @@ class TeacherLabelled:
         self._remap_rows(lambda row: (row - shift) % self.buffer_size)
         self.buffer_size, self.pos = rows, stored % rows
         self.full = stored == rows
+
+    def _grow_for_add(self) -> None:
+        """With ``grow_on_add`` (the algorithms build the buffer with one row per env and ``learn`` sizes it for the
+        run), a buffer smaller than the size asked for doubles, up to ``max_buffer_size``, instead of wrapping:
+        filled directly (``add`` before ``learn``, as SB3 users fill offline data) it keeps every row, as a
+        full-size buffer would."""
+        spare = int(self.optimize_memory_usage)  # SB3 writes the next observation at pos + 1
+        needed = self.pos + 2 + spare  # room for this row, without wrapping to 0 after it
+        if not self.grow_on_add or self.full or self.buffer_size >= self.max_buffer_size or needed <= self.buffer_size:
+            return
+        rows = min(self.max_buffer_size, max(2 * self.buffer_size, needed))
+        self.right_size((rows - spare) * self.n_envs)
+        self.grow_on_add = True
 
     def _remap_rows(self, new_row: Callable[[Any], Any]) -> None:
         """Rewrite stored row indices after :meth:`right_size` unrolled the buffer (``new_row(old) -> new``)."""

@@ -96,14 +96,26 @@ class TeachingMixin:
         ``replay_buffer_class``, or chosen for the observation space and ``n_steps``); then SB3's setup."""
         self._resolve_teacher()
         user_class = self.replay_buffer_class
-        if self.teacher is not None and self.replay_buffer is None:
+        ours = self.teacher is not None and self.replay_buffer is None
+        if ours:
             self.replay_buffer_class = teacher_buffer_class(self.observation_space, self.n_steps, user_class)
             if issubclass(self.replay_buffer_class, NStepReplayBuffer):  # SB3 does this for its own default only
                 self.replay_buffer_kwargs = {"n_steps": self.n_steps, "gamma": self.gamma, **self.replay_buffer_kwargs}
-        with warnings.catch_warnings():
-            if user_class is None:
-                warnings.filterwarnings("ignore", message=_NSTEP_IGNORED_WARNING)
-            super()._setup_model()  # type: ignore[misc]
+        buffer_size = self.buffer_size
+        if ours:
+            # One row per env: ``learn`` allocates what the run needs (``_right_size_buffer``). SB3 would allocate
+            # ``buffer_size`` rows and, for the paper's 100k 128x128 images, warn that they exceed the memory.
+            self.buffer_size = self.n_envs
+        try:
+            with warnings.catch_warnings():
+                if user_class is None:
+                    warnings.filterwarnings("ignore", message=_NSTEP_IGNORED_WARNING)
+                super()._setup_model()  # type: ignore[misc]
+        finally:
+            self.buffer_size = buffer_size
+        if ours and isinstance(self.replay_buffer, TeacherLabelled):
+            self.replay_buffer.max_buffer_size = max(buffer_size // self.n_envs, 1)
+            self.replay_buffer.grow_on_add = True
 
     def _resolve_teacher(self) -> None:
         """``teacher`` from ``teacher_spec`` or, with neither given, the default teacher of the env's task."""
@@ -289,11 +301,13 @@ class TeachingMixin:
         per_episode = self.train_freq.unit == TrainFrequencyUnit.EPISODE
         if limit is None and (demos_due or per_episode):
             buffer.right_size(buffer.max_buffer_size * n_envs)
+            _warn_if_over_memory(buffer)
             return
         rollout = self.train_freq.frequency * (limit if per_episode else 1) * n_envs
         # with several envs, demonstration episodes still running when the count is reached are stored too
         demos = math.ceil(self.n_demo_episodes / n_envs) * limit * n_envs if demos_due else 0
         buffer.right_size(buffer.size() * n_envs + total_timesteps + rollout + demos)
+        _warn_if_over_memory(buffer)
 
     def collect_demonstrations(self, n_episodes: int, progress_bar: bool = False) -> float:
         """Store ``n_episodes`` teacher-acted episodes (``is_demo=True``) and measure ``teacher_reward``.
@@ -307,6 +321,14 @@ class TeachingMixin:
         env, returns = self.env, []
         running = np.zeros(env.num_envs)
         bar = _progress_bar(n_episodes, f"demonstrations of {self.teacher!r}") if progress_bar else None
+        if self.verbose >= 1:
+            limit = _max_episode_steps(env)
+            steps = (
+                ""
+                if limit is None
+                else f" (at most {math.ceil(n_episodes / env.num_envs) * limit * env.num_envs} env steps)"
+            )
+            print(f"Collecting {n_episodes} demonstration episodes of {self.teacher!r}{steps} before learning ...")
         self._collecting_demos, self._demo_steps = True, 0
         try:
             while len(returns) < n_episodes:
@@ -392,6 +414,23 @@ def _sb3_base_name(model: Any) -> str:
         if cls.__module__.startswith("stable_baselines3."):
             return cls.__name__
     return type(model).__name__
+
+
+def _warn_if_over_memory(buffer: TeacherLabelled) -> None:
+    """SB3's replay-buffer memory warning, for the capacity ``learn`` allocates (the constructor allocates one row
+    per env, so SB3's own check at construction sees nothing)."""
+    try:
+        import psutil  # noqa: PLC0415 (optional, as in SB3)
+    except ImportError:
+        return
+    available = psutil.virtual_memory().available
+    if buffer.nbytes > available:
+        warnings.warn(
+            f"This learn's replay buffer needs {buffer.nbytes / 1e9:.2f}GB > {available / 1e9:.2f}GB available: "
+            "pass a smaller buffer_size, or store observations compactly "
+            "(replay_buffer_kwargs=dict(obs_storage='uint8'), optimize_memory_usage=True)",
+            stacklevel=3,
+        )
 
 
 def _progress_bar(total: int, desc: str) -> Any:

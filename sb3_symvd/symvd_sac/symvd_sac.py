@@ -30,7 +30,7 @@ from sb3_symvd.symvd_sac.lambda_controller import (
     LambdaCallback,
     PDLambdaController,
 )
-from sb3_symvd.symvd_sac.policies import POLICY_ALIASES
+from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, POLICY_ALIASES, EquiCnnPolicy
 
 logger = logging.getLogger(__name__)
 
@@ -59,7 +59,8 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     :param policy: the policy model to use (``EquiCnnPolicy``, ``CnnPolicy``, ``MlpPolicy``, ...)
     :param env: the environment to learn from (a package env id such as ``"symvd/BlockReaching-v0"`` works as a string)
     :param learning_rate: learning rate of the Adam optimisers (a float or a schedule of the progress remaining)
-    :param buffer_size: size of the replay buffer (paper: 100,000); allocated for the run by ``learn``, at most this
+    :param buffer_size: size of the replay buffer (paper: 100,000); with a teacher, ``learn`` allocates what the run
+        needs, at most this
     :param learning_starts: student steps before learning starts (0: the demonstrations are already stored)
     :param batch_size: minibatch size of each gradient update (paper: 64)
     :param tau: the soft update coefficient ("Polyak update", between 0 and 1)
@@ -243,6 +244,10 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
             self._check_orbit_teacher()
         self._mask = None if self.teacher is None else th.as_tensor(self._resolve_mask(), device=self.device)
 
+    def _setup_learn(self, total_timesteps: int, *args: Any, **kwargs: Any) -> tuple[int, BaseCallback]:
+        _note_paper_network_on_cpu(self.policy, self.device)
+        return super()._setup_learn(total_timesteps, *args, **kwargs)
+
     def _check_orbit_teacher(self) -> None:
         """The orbit modes need a group, image observations to transform and a teacher that acts on them."""
         assert self.teacher is not None
@@ -378,6 +383,29 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "lambda_eval_env", "_mask"]
+
+
+_cpu_note_given = False
+
+
+def _note_paper_network_on_cpu(policy: BasePolicy, device: th.device) -> None:
+    """Once per process: training the paper-sized ``EquiCnnPolicy`` on a CPU takes seconds per update. The paper's
+    size stays the default (a saved model's architecture should not depend on the machine it was built on); the
+    note names the CPU preset instead."""
+    global _cpu_note_given
+    paper_sized = isinstance(policy, EquiCnnPolicy) and policy.n_hidden >= 64 and policy.encoder == "reference"
+    if _cpu_note_given or device.type != "cpu" or not paper_sized or (policy.image_size or 0) < 128:
+        return
+    _cpu_note_given = True
+    logger.warning(
+        "SymVDSAC: training the paper-sized EquiCnnPolicy (n_hidden=%d, encoder='reference', %dx%d images) on the "
+        "CPU takes seconds per update (time it: python benchmarks/bench_sac_update.py --only symvdsac-n64-128). For "
+        "a CPU-sized network pass policy_kwargs=%r (sb3_symvd.symvd_sac.policies.CPU_PRESET_POLICY_KWARGS['fast']).",
+        policy.n_hidden,
+        policy.image_size,
+        policy.image_size,
+        CPU_PRESET_POLICY_KWARGS["fast"],
+    )
 
 
 def _renamed(old: str, old_value: int | None, new_value: int) -> int:
