@@ -52,7 +52,10 @@ Kwargs (every task)
     about the workspace centre - lies in ``[lo, hi)`` modulo 2 pi, e.g. ``(0, pi/2)`` for one quadrant),
     ``init_rotation=k`` (rotate every initial scene, gripper included, by k quarter turns about the centre: with
     ``init_sector`` this is the paper's evaluation on unseen symmetric transformations), ``render_mode``
-    (``"rgb_array"``: :meth:`render` returns the front view), ``n_substeps`` (24).
+    (``"rgb_array"``: :meth:`render` returns the front view; ``"human"`` is gymnasium's ``HumanRendering`` of it,
+    applied by ``gym.make``), ``n_substeps`` (24), ``obs_dtype`` (``"float32"``, the ``[0, 1]`` float
+    observation; ``"uint8"``: the same rounded to ``Box(0, 255, ..., uint8)``, a 0.0039 m height step, the image
+    space stock SB3 policies such as ``SAC("CnnPolicy", env)`` take).
 
 Teacher-side methods (call them through ``vec_env.env_method``)
     :meth:`planner_action` (scripted expert on privileged state, reactive: valid from any state),
@@ -109,6 +112,9 @@ WORKSPACE_CENTRE = WORKSPACE[:2].mean(axis=1)
 START_Z = 0.2
 #: Largest translation per action (metres).
 STEP_SIZE = 0.05
+#: ``obs_dtype`` -> the upper bound of the observation space (the observation is ``[0, 1]`` times it).
+OBS_DTYPES: dict[str, int] = {"float32": 1, "uint8": 255}
+
 #: Side of the heightmap over the workspace width (BulletArm's ``view_scale``: 0.45 m for the 0.3 m workspace).
 VIEW_SCALE = 1.5
 #: Range of the hand's physical yaw (radians) in which the Panda's IK is exact everywhere in the workspace (near
@@ -210,7 +216,10 @@ class ManipulationEnv(gym.Env):
         init_rotation: int = 0,
         render_mode: str | None = None,
         n_substeps: int = 24,
+        obs_dtype: str = "float32",
     ):
+        if obs_dtype not in OBS_DTYPES:
+            raise ValueError(f"obs_dtype must be one of {tuple(OBS_DTYPES)}, got {obs_dtype!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if init_sector is not None:
@@ -236,7 +245,9 @@ class ManipulationEnv(gym.Env):
         self._move_indices = [*self.action_layout.planar, self._z_index]
         self._yaw_index = self.action_layout.yaw
         self.camera = HeightmapCamera(self.obs_size, VIEW_SCALE * (WORKSPACE[0, 1] - WORKSPACE[0, 0]))
-        self.observation_space = spaces.Box(0.0, 1.0, (2, self.obs_size, self.obs_size), np.float32)
+        self.obs_dtype = obs_dtype
+        high = OBS_DTYPES[obs_dtype]
+        self.observation_space = spaces.Box(0, high, (2, self.obs_size, self.obs_size), np.dtype(obs_dtype))
         self.action_space = spaces.Box(-1.0, 1.0, (self.action_layout.dim,), np.float32)
 
         self.client = pb.connect(pb.DIRECT)
@@ -485,7 +496,7 @@ class ManipulationEnv(gym.Env):
         self.rotate_scene(self.init_rotation)
         self._steps = 0
         self._needs_reset = False
-        return self._observation(), {"is_success": False, "invalid_sim": False}
+        return self._encoded(self._observation()), {"is_success": False, "invalid_sim": False}
 
     def step(self, action):
         if self._needs_reset:
@@ -536,7 +547,7 @@ class ManipulationEnv(gym.Env):
         terminated = success or not valid
         truncated = not terminated and self._max_steps is not None and self._steps >= self._max_steps
         self._needs_reset = terminated or truncated
-        obs = self._observation() if valid else np.zeros(self.observation_space.shape, np.float32)
+        obs = self._encoded(self._observation() if valid else np.zeros(self.observation_space.shape, np.float32))
         return obs, float(success), terminated, truncated, {"is_success": success, "invalid_sim": not valid}
 
     @property
@@ -630,6 +641,12 @@ class ManipulationEnv(gym.Env):
                 return False
         tcp = self.gripper_position
         return bool(np.all(np.isfinite(tcp)) and np.linalg.norm(tcp - target) < 0.1)
+
+    def _encoded(self, obs: np.ndarray) -> np.ndarray:
+        """The ``[0, 1]`` float32 observation in ``obs_dtype``: as is, or rounded to ``0..255`` for ``"uint8"``."""
+        if self.obs_dtype == "uint8":
+            return np.round(obs * 255.0).astype(np.uint8)
+        return obs
 
     def _observation(self) -> np.ndarray:
         tcp, yaw = self.robot.tcp_pose()
