@@ -158,8 +158,8 @@ class EscnnExtractor(E2cnnExtractor):
 
 
 # -------------------------------------------------------------------------------------------------------- variants
-def make_model(algo: type[SAC], policy: Any, side: int, **kwargs: Any) -> SAC:
-    model = algo(policy, RandomImageEnv(side), buffer_size=BUFFER, learning_starts=0, device="cpu", seed=0, **kwargs)
+def make_model(algo: type[SAC], policy: Any, side: int, device: str = "cpu", **kwargs: Any) -> SAC:
+    model = algo(policy, RandomImageEnv(side), buffer_size=BUFFER, learning_starts=0, device=device, seed=0, **kwargs)
     model.set_logger(Logger(None, []))
     rng = np.random.default_rng(0)
     for _ in range(BUFFER):
@@ -169,8 +169,9 @@ def make_model(algo: type[SAC], policy: Any, side: int, **kwargs: Any) -> SAC:
     return model
 
 
-def variant_factories() -> dict[str, Callable[[], SAC]]:
-    """Name -> model factory. ``-nocl``: contiguous (NCHW) memory instead of the channels-last default."""
+def variant_factories(device: str = "cpu") -> dict[str, Callable[[], SAC]]:
+    """Name -> model factory (models on ``device``). ``-nocl``: contiguous (NCHW) memory instead of the channels-last
+    default."""
     paper = dict(n_hidden=64, encoder="reference")
     cpu, fast = CPU_PRESET_POLICY_KWARGS["cpu"], CPU_PRESET_POLICY_KWARGS["fast"]
     e2cnn = dict(paper, features_extractor_class=E2cnnExtractor, channels_last=False)
@@ -178,10 +179,10 @@ def variant_factories() -> dict[str, Callable[[], SAC]]:
 
     def equi(side: int, algo: type[SAC] = SAC, **policy_kwargs: Any) -> Callable[[], SAC]:
         extra = dict(distill="none") if algo is not SAC else {}
-        return lambda: make_model(algo, EquiCnnPolicy, side, policy_kwargs=policy_kwargs, **extra)
+        return lambda: make_model(algo, EquiCnnPolicy, side, device, policy_kwargs=policy_kwargs, **extra)
 
     factories = {
-        "sb3-cnn-128": lambda: make_model(SAC, "CnnPolicy", 128, policy_kwargs=dict(normalize_images=False)),
+        "sb3-cnn-128": lambda: make_model(SAC, "CnnPolicy", 128, device, policy_kwargs=dict(normalize_images=False)),
         "equi-n64-128": equi(128, **paper),
         "equi-n64-128-nocl": equi(128, **paper, channels_last=False),
         "equi-n64-128-shared": equi(128, **paper, share_features_extractor=True),
@@ -189,7 +190,7 @@ def variant_factories() -> dict[str, Callable[[], SAC]]:
         "e2cnn-n64-128-cl": equi(128, **dict(e2cnn, channels_last=True)),
         "escnn-n64-128": equi(128, **escnn),
         "escnn-n64-128-cl": equi(128, **dict(escnn, channels_last=True)),
-        "sb3-cnn-64": lambda: make_model(SAC, "CnnPolicy", 64, policy_kwargs=dict(normalize_images=False)),
+        "sb3-cnn-64": lambda: make_model(SAC, "CnnPolicy", 64, device, policy_kwargs=dict(normalize_images=False)),
         "equi-cpu-64": equi(64, **cpu),
         "equi-cpu-64-nocl": equi(64, **cpu, channels_last=False),
         "equi-fast-64": equi(64, **fast),
