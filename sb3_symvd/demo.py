@@ -16,6 +16,7 @@ import inspect
 from pathlib import Path
 
 from sb3_symvd import SymVDSAC
+from sb3_symvd.common.cli import task_key
 from sb3_symvd.experiments.configs import TASKS, get_preset
 from sb3_symvd.experiments.plan import collect, plan_runs
 from sb3_symvd.experiments.plotting import plot_curves
@@ -24,7 +25,7 @@ from sb3_symvd.experiments.runs import run_one
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sb3_symvd.demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="block_reaching", choices=sorted(TASKS))
+    parser.add_argument("--task", default="block_reaching", type=task_key, choices=sorted(TASKS), help="key or env id")
     parser.add_argument("--config", default="symvd", help="a configuration of sb3_symvd.experiments.configs")
     parser.add_argument("--steps", type=int, default=1000, help="student env steps")
     parser.add_argument("--demo-episodes", type=int, default=100, help="teacher episodes pre-filled (paper: 100)")

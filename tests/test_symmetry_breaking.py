@@ -84,7 +84,15 @@ def test_cli_measures_a_saved_policy(equivariant_model, tmp_path, capsys):
     path = tmp_path / "student.zip"
     equivariant_model.save(path)
     spec = json.dumps({"kind": "policy", "path": str(path)})
-    argv = ["symmetry-breaking", "--env", ENV_ID, "--env-kwargs", json.dumps(TINY), "--teacher", spec]
+    argv = [
+        "symmetry-breaking",
+        "--env",
+        ENV_ID,
+        "--env-kwargs",
+        *(f"{k}:{v}" for k, v in TINY.items()),
+        "--teacher",
+        spec,
+    ]
     assert teachers_main([*argv, "--episodes", "2", "--output", str(tmp_path / "shares.json")]) == 0
     record = json.loads((tmp_path / "shares.json").read_text())
     assert record["group"] == "C4" and record["n_episodes"] == 2 and record["n_states"] >= 2

@@ -150,7 +150,7 @@ def test_cli_evaluate_export_and_bad_spec(tmp_path, capsys):
     from sb3_symvd.teachers.__main__ import main
     from sb3_symvd.teachers.export import read_lerobot
 
-    env_args = ["--env", "symvd/BlockReaching-v0", "--env-kwargs", '{"obs_size": 32}']
+    env_args = ["--env", "symvd/BlockReaching-v0", "--env-kwargs", "obs_size:32"]
     main(["evaluate", *env_args, "--teacher", "planner", "--episodes", "3", "--output", str(tmp_path / "e.json")])
     record = json.loads((tmp_path / "e.json").read_text())
     assert record["n_episodes"] == 3 and record["mean_reward"] == 1.0

@@ -30,7 +30,7 @@ from typing import Any
 
 import pandas as pd
 
-from sb3_symvd.common.cli import HelpFormatter, plain
+from sb3_symvd.common.cli import HelpFormatter, plain, task_key
 from sb3_symvd.common.hyperparams import check_hyperparams
 from sb3_symvd.experiments.configs import EXPERIMENTS, PRESETS, TASKS, Preset, get_preset
 from sb3_symvd.experiments.monitor import DISPLAYS
@@ -84,9 +84,17 @@ def _json_dict(text: str) -> dict[str, Any]:
     return value
 
 
+def _task_or_all(name: str) -> str:
+    return name if name == "all" else task_key(name)
+
+
 def _add_sweep_arguments(parser: argparse.ArgumentParser, default_tasks: list[str]) -> None:
     parser.add_argument(
-        "--tasks", nargs="+", default=default_tasks, help="task names (see configs.TASKS), or 'all' for the seven"
+        "--tasks",
+        nargs="+",
+        type=_task_or_all,
+        default=default_tasks,
+        help="task keys or env ids (see configs.TASKS), or 'all' for the seven",
     )
     parser.add_argument("--configs", nargs="+", default=None, help="configurations (default: the experiment's)")
     parser.add_argument("--seeds", type=int, default=3, help="number of seeds")

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import sb3_symvd  # noqa: F401  (registers the environments)
-from sb3_symvd.common.cli import HelpFormatter, plain
+from sb3_symvd.common.cli import EnvKwargs, HelpFormatter, package_env_id, plain
 from sb3_symvd.teachers.evaluation import evaluate_teacher, make_seeded_vec_env
 from sb3_symvd.teachers.imperfect import BIAS_MODES, CALIBRATABLE, ImperfectTeacher, calibrate
 from sb3_symvd.teachers.registry import make_teacher, parse_teacher_spec
@@ -25,8 +25,10 @@ def _json(text: str | None) -> dict[str, Any]:
 
 
 def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--env", required=True, help="environment id, e.g. symvd/BlockReaching-v0")
-    parser.add_argument("--env-kwargs", type=_json, default={}, help="JSON, e.g. '{\"obs_size\": 64}'")
+    parser.add_argument(
+        "--env", required=True, type=package_env_id, help="task key or environment id, e.g. symvd/BlockReaching-v0"
+    )
+    parser.add_argument("--env-kwargs", action=EnvKwargs, help="env kwargs, e.g. obs_size:64 max_episode_steps:20")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode's env")
     parser.add_argument("--n-envs", type=int, default=1, help="parallel sub-envs")
 
@@ -313,8 +315,10 @@ def build_parser() -> argparse.ArgumentParser:
     group = p.add_mutually_exclusive_group(required=True)
     group.add_argument("--openvla", help="OpenVLA checkpoint directory (in-process, needs transformers + GPU)")
     group.add_argument("--policy", help="saved SB3 model; clients send their observation")
-    group.add_argument("--planner-env", help="environment id of a planner stand-in (protocol demo)")
-    p.add_argument("--env-kwargs", type=_json, default={}, help="JSON kwargs of the planner stand-in's env")
+    group.add_argument(
+        "--planner-env", type=package_env_id, help="task key or environment id of a planner stand-in (protocol demo)"
+    )
+    p.add_argument("--env-kwargs", action=EnvKwargs, help="kwargs of the planner stand-in's env, e.g. obs_size:64")
     p.add_argument("--chunk-size", type=int, default=1, help="actions per answer (planner stand-in)")
     p.add_argument("--device", default="cuda:0", help="torch device of --openvla")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on")
@@ -339,13 +343,20 @@ def main(argv: list[str] | None = None) -> int:
     return args.func(args)
 
 
-if __name__ == "__main__":
-    command = f"python -m sb3_symvd.teachers {sys.argv[1] if len(sys.argv) > 1 else ''}".rstrip()
+def run(argv: list[str] | None = None) -> int:
+    """The command line (``python -m sb3_symvd.teachers``, ``symvd-teachers``): :func:`main` with its errors as
+    one line on stderr and exit status 2 (bad input) or 1 (the job failed)."""
+    argv = sys.argv[1:] if argv is None else argv
+    command = f"python -m sb3_symvd.teachers {argv[0] if argv else ''}".rstrip()
     try:
-        sys.exit(main(sys.argv[1:]))
+        return main(argv)
     except BadInput as error:
         print(f"{command}: error: {error}", file=sys.stderr)
-        sys.exit(2)
+        return 2
     except (ValueError, FileNotFoundError) as error:  # found by the job itself: it failed
         print(f"{command}: failed: {error}", file=sys.stderr)
-        sys.exit(1)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(run())

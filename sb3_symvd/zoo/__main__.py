@@ -6,16 +6,7 @@ training); 2 bad input, found before anything was built (:class:`ZooConfigError`
 
 import sys
 
-from sb3_symvd.extras import MissingExtraError
-from sb3_symvd.zoo.cli import main
-from sb3_symvd.zoo.errors import ZooConfigError, ZooRunError
+from sb3_symvd.zoo.cli import run
 
 if __name__ == "__main__":
-    try:
-        main()
-    except (ZooConfigError, MissingExtraError) as error:
-        print(f"sb3_symvd.zoo: error: {error}", file=sys.stderr)
-        sys.exit(2)
-    except ZooRunError as error:
-        print(f"sb3_symvd.zoo: failed: {error}", file=sys.stderr)
-        sys.exit(1)
+    sys.exit(run())

@@ -24,10 +24,10 @@ from contextlib import contextmanager
 from functools import partial
 from types import SimpleNamespace
 
-from sb3_symvd.common.cli import HelpFormatter
-from sb3_symvd.extras import install_hint
+from sb3_symvd.common.cli import HelpFormatter, package_env_id
+from sb3_symvd.extras import MissingExtraError, install_hint
 from sb3_symvd.zoo.config_files import PRESETS, default_config
-from sb3_symvd.zoo.errors import ZooConfigError
+from sb3_symvd.zoo.errors import ZooConfigError, ZooRunError
 from sb3_symvd.zoo.registry import ZOO_ALGO_CONFIGURATIONS, register
 from sb3_symvd.zoo.sampler import parse_search_space
 
@@ -65,6 +65,18 @@ def _flag_value(args: Sequence[str], *names: str) -> str | None:
     return value
 
 
+def _with_env_id(args: list[str]) -> list[str]:
+    """``--env block_reaching`` (a task key, as the other command lines take) -> rl-zoo3's ``--env`` env id."""
+    out = list(args)
+    for i, arg in enumerate(out):
+        name, sep, value = arg.partition("=")
+        if name == "--env" and sep:
+            out[i] = f"--env={package_env_id(value)}"
+        elif name == "--env" and i + 1 < len(out):
+            out[i + 1] = package_env_id(out[i + 1])
+    return out
+
+
 @contextmanager
 def _handover(args: list[str]) -> Iterator[None]:
     """rl-zoo3 parses ``sys.argv`` and builds its ``ExperimentManager``: give it ours for the duration of the call."""
@@ -100,6 +112,20 @@ def _loading_without_buffer(algo: str | None) -> Iterator[None]:
         ALGOS[algo] = algo_class
 
 
+def run(argv: Sequence[str] | None = None) -> int:
+    """The command line (``python -m sb3_symvd.zoo``, ``symvd-zoo``): :func:`main` with its errors as one line on
+    stderr and the exit status of :mod:`sb3_symvd.zoo.__main__`."""
+    try:
+        main(argv)
+    except (ZooConfigError, MissingExtraError) as error:
+        print(f"sb3_symvd.zoo: error: {error}", file=sys.stderr)
+        return 2
+    except ZooRunError as error:
+        print(f"sb3_symvd.zoo: failed: {error}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Run ``train``, ``optimize`` or ``enjoy`` with ``argv`` (default: ``sys.argv[1:]``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -120,6 +146,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise ZooConfigError(str(error)) from None
     register(search_space)
     importlib.import_module("sb3_symvd.envs")  # registers the symvd/ env ids before rl-zoo3 checks --env
+    zoo_args = _with_env_id(zoo_args)
 
     if command == "enjoy":
         from rl_zoo3.enjoy import enjoy
