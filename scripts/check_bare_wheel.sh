@@ -10,23 +10,13 @@ repo="$(cd "$(dirname "$0")/.." && pwd)"
 work="${1:-$(mktemp -d)}"
 [ $# -ge 1 ] || trap 'rm -rf "$work"' EXIT
 mkdir -p "$work"
-python="${PYTHON:-python}"
 
+source "$repo/scripts/wheel_venv.sh"
 echo "== bare wheel: copy the checkout's files (no stale build/ folder), build the wheel"
-src="$work/src"
-rm -rf "$src" && mkdir -p "$src"
-(cd "$repo" && git ls-files -z --cached --others --exclude-standard) | while IFS= read -r -d '' file; do
-    if [ -e "$repo/$file" ] || [ -L "$repo/$file" ]; then (cd "$repo" && cp -P --parents "$file" "$src"); fi
-done
-rm -rf "$work/dist"
-"$python" -m pip wheel --quiet --no-deps "$src" -w "$work/dist"
-wheel="$(ls "$work"/dist/sb3_symvd-*.whl)"
+wheel="$(build_wheel "$repo" "$work")"
 
 echo "== bare wheel: fresh venv, CPU torch, then the wheel without extras"
-rm -rf "$work/venv"
-"$python" -m venv "$work/venv"
-venv_python="$work/venv/bin/python"
-"$venv_python" -m pip install --quiet "torch==2.13.0"
+venv_python="$(fresh_venv "$work/venv")"
 "$venv_python" -m pip install --quiet "$wheel"
 
 echo "== bare wheel: use it from outside the checkout"

@@ -26,9 +26,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-import optuna
 import yaml
-from optuna.trial import TrialState
 from stable_baselines3.common.callbacks import CheckpointCallback
 
 from sb3_symvd.common.hyperparams import check_hyperparams, coerce
@@ -39,7 +37,9 @@ from sb3_symvd.zoo.registry import RL_ZOO3_FEATURE
 from sb3_symvd.zoo.report import ERROR_ATTR, STALE_ATTR, open_storage, write_study_report
 from sb3_symvd.zoo.sampler import PDSearchSpace
 
-try:  # this module extends rl-zoo3's ExperimentManager: it cannot exist without rl-zoo3
+try:  # this module extends rl-zoo3's ExperimentManager: it cannot exist without rl-zoo3 (which needs Optuna)
+    import optuna
+    from optuna.trial import TrialState
     from rl_zoo3.exp_manager import ExperimentManager
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS, get_class_by_name

@@ -11,11 +11,16 @@ import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import optuna
 import yaml
-from optuna.trial import TrialState
+
+from sb3_symvd.extras import OptionalModule
+
+if TYPE_CHECKING:
+    import optuna
+else:
+    optuna = OptionalModule("optuna", extra="zoo", feature="the zoo's Optuna study report")
 
 #: Trial system attribute set on a trial failed because its worker died (see ``experiment.fail_dead_trials``).
 STALE_ATTR = "stale"
@@ -27,7 +32,8 @@ MIN_IMPORTANCE_TRIALS, RELIABLE_IMPORTANCE_TRIALS = 2, 3
 
 def is_stale(trial: optuna.trial.FrozenTrial) -> bool:
     """A FAIL trial whose worker died: failed by the dead-worker sweep or by Optuna's heartbeat (no error)."""
-    return trial.state == TrialState.FAIL and (STALE_ATTR in trial.system_attrs or ERROR_ATTR not in trial.user_attrs)
+    failed = trial.state == optuna.trial.TrialState.FAIL
+    return failed and (STALE_ATTR in trial.system_attrs or ERROR_ATTR not in trial.user_attrs)
 
 
 def open_storage(storage: str) -> str | optuna.storages.BaseStorage:
@@ -174,11 +180,11 @@ def write_study_report(
     prefix.parent.mkdir(parents=True, exist_ok=True)
     trials = study.get_trials(deepcopy=False)
     report = StudyReport(
-        n_complete=sum(t.state == TrialState.COMPLETE for t in trials),
-        n_pruned=sum(t.state == TrialState.PRUNED for t in trials),
-        n_failed=sum(t.state == TrialState.FAIL for t in trials),
+        n_complete=sum(t.state == optuna.trial.TrialState.COMPLETE for t in trials),
+        n_pruned=sum(t.state == optuna.trial.TrialState.PRUNED for t in trials),
+        n_failed=sum(t.state == optuna.trial.TrialState.FAIL for t in trials),
         n_stale=sum(is_stale(t) for t in trials),
-        n_running=sum(t.state == TrialState.RUNNING for t in trials),
+        n_running=sum(t.state == optuna.trial.TrialState.RUNNING for t in trials),
     )
     if report.n_complete == 0:
         report.notes.append("no complete trial yet: no best hyperparameters to write")

@@ -21,9 +21,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import optuna
+from sb3_symvd.extras import OptionalModule
+
+if TYPE_CHECKING:
+    import optuna
+else:
+    optuna = OptionalModule("optuna", extra="zoo", feature="the zoo's Optuna search space")
 
 #: The sign that each convention gives to K_P.
 KP_SIGNS: dict[str, float] = {"paper": 1.0, "reference": -1.0}
