@@ -41,6 +41,7 @@ Representations of the equivariant networks
       (:meth:`SymmetryGroup.planar_matrix`).
     * *sign* (pseudo-scalar) fields, e.g. ``dtheta`` under ``D_k``: multiplied by ``-1`` under a reflection
       (:meth:`SymmetryGroup.sign`, :attr:`SymmetryGroup.pseudo_scalars`); *trivial* ones do not change.
+
     Exact on the pixel grid only for rotations by multiples of 90 degrees (:attr:`SymmetryGroup.exact_on_grid`):
     ``C8``'s eighth turns resample images (and filters) bilinearly.
 """

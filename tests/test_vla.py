@@ -317,20 +317,20 @@ def test_policy_teachers_load_without_a_replay_buffer(tmp_path):
     assert model.replay_buffer.buffer_size == 1 and model.buffer_size == 1
 
 
-def test_readme_spec_table_lists_every_key_of_every_teacher_kind():
+def test_docs_spec_table_lists_every_key_of_every_teacher_kind():
     import inspect
     import re
     from pathlib import Path
 
     from sb3_symvd.teachers.registry import TEACHER_KINDS
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    rows = {m.group(1): m.group(0) for m in re.finditer(r'^\| `\{"kind": "(\w+)"[^`]*\}`', readme, re.MULTILINE)}
+    page = (Path(__file__).resolve().parents[1] / "docs" / "guide" / "teachers.md").read_text()
+    rows = {m.group(1): m.group(0) for m in re.finditer(r'^\| `\{"kind": "(\w+)"[^`]*\}`', page, re.MULTILINE)}
     assert sorted(rows) == sorted(k for k in TEACHER_KINDS if k != "planner")
     for kind, row in rows.items():
         listed = set(re.findall(r'"(\w+)":', row)) - {"kind"}
         parameters = set(inspect.signature(TEACHER_KINDS[kind]).parameters) - {"base"}  # base: Python objects only
-        assert listed == parameters, f"README row {kind!r}: missing {parameters - listed}, extra {listed - parameters}"
+        assert listed == parameters, f"docs row {kind!r}: missing {parameters - listed}, extra {listed - parameters}"
 
 
 def test_serve_help_lists_defaults_without_rst(capsys):

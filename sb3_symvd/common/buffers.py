@@ -370,6 +370,7 @@ class TeacherReplayBuffer(TeacherLabelled, ReplayBuffer):
     :param obs_bounds: ``(low, high)`` quantisation range for ``"uint8"``; defaults to the observation space's
         bounds, which must then be finite.
     :param optimize_memory_usage: store each observation once (see the module docstring).
+
     Other parameters (and ``**kwargs``, for the SB3 base) as SB3's ``ReplayBuffer``.
     """
 

@@ -38,6 +38,7 @@ class DrQfD(TeachingMixin, DistilledSAC):
     :param image_pad: random-shift padding in pixels (0 = no shift).
     :param so2_augmentation: also apply the random rotation (RAD-DrQ with SO(2) augmentation).
     :param so2_angles: number of angles the rotation draws from.
+
     The other parameters are SAC's, with the image defaults of ``image_buffer_defaults``.
     """
 

@@ -78,7 +78,7 @@ def _biased_planner(bias_scale: float) -> dict[str, Any]:
 
 #: Every task: paper teacher rewards from the paper's Appendix table. Calibrated teachers: ``ImperfectTeacher`` with
 #: an orientation bias, ``bias_scale`` found by ``sb3_symvd.teachers.calibrate`` for ~0.4 on the default settings
-#: (400 seeded episodes; re-measured on 100 fresh seeds, see the README's "Measured teachers"). Calibrate the
+#: (400 seeded episodes; re-measured on 100 fresh seeds, see the docs' "Teachers" page). Calibrate the
 #: other tasks the same way and put their spec here.
 TASK_TABLE: dict[str, Task] = {
     task.name: task

@@ -431,6 +431,7 @@ class EquiCnnPolicy(SACPolicy):
         actor reading its features without gradient (DrQ / SAC-AE). The value names the loss that trains the shared
         encoder, so it is a third value of SB3's own keyword rather than a second keyword that only means something
         next to ``True``. In every case the target critic keeps its own polyak-averaged copy of the encoder.
+
     Other arguments are those of :class:`stable_baselines3.sac.policies.SACPolicy`.
     """
 

@@ -77,7 +77,8 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     :param distill_mask: explicit per-dim mask (list of 0/1) overriding the group's invariant mask; only with
         ``distill="symmetric"`` (an error otherwise).
     :param lambda_schedule: ``"pd"`` (the PD controller) or ``"constant"`` (``lambda = lambda_init``).
-    :param lambda_init: ``lambda_0``. :param lambda_max: upper clip of lambda.
+    :param lambda_init: ``lambda_0``.
+    :param lambda_max: upper clip of lambda.
     :param kp: PD proportional gain per measurement, a fraction of ``lambda_max`` per unit of reward; positive = the
         paper's sign, negative = the adaptive_bc sign (see :mod:`~sb3_symvd.symvd_sac.lambda_controller`).
     :param kd: PD derivative gain per measurement, a fraction of ``lambda_max`` per unit of reward drop.
@@ -87,12 +88,15 @@ class SymVDSAC(TeachingMixin, DistilledSAC):
     :param kd_deadband: drops within this many running standard deviations of the measurements leave the D term at 0
         (window noise); 0 is the paper's D term.
     :param lambda_update: ``"episode"`` (one measurement per ``lambda_window`` finished training episodes, their mean
-        return) or ``"eval"`` (one per evaluation, its mean). :param lambda_window: episodes per measurement.
+        return) or ``"eval"`` (one per evaluation, its mean).
+    :param lambda_window: episodes per measurement.
     :param lambda_eval_env: env evaluated every ``eval_freq`` steps for ``lambda_update="eval"``; without it the
         controller follows the run's ``EvalCallback`` (rl-zoo3 adds one).
     :param eval_freq: callback calls (env steps per env, as for SB3's ``EvalCallback``) between the controller's own
-        evaluations. :param n_eval_episodes: episodes per evaluation.
+        evaluations.
+    :param n_eval_episodes: episodes per evaluation.
     :param n_demo_episodes: teacher episodes stored before learning (paper: 100).
+
     The other parameters are SAC's (defaults as SAC's except ``buffer_size=100_000`` and ``batch_size=64``, the
     paper's, and ``learning_starts=0``).
     """

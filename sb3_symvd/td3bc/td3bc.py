@@ -42,6 +42,7 @@ class TD3BC(TeachingMixin, TD3):
     :param n_demo_episodes: demonstration episodes stored before learning (paper: 500+).
     :param alpha: TD3+BC's ``alpha``.
     :param exploration_std: std of the Gaussian exploration noise when no ``action_noise`` is given.
+
     The other parameters are TD3's, with the image defaults of ``image_buffer_defaults``.
     """
 
