@@ -6,6 +6,7 @@ import json
 import os
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import pandas as pd
 import pytest
@@ -17,11 +18,17 @@ from sb3_symvd.experiments import RESULT_COLUMNS, collect, get_preset, plan_runs
 from sb3_symvd.experiments.cli import main, parse_overrides
 from sb3_symvd.experiments.configs import TASKS
 from sb3_symvd.experiments.plotting import (
+    COLORS,
+    aggregate_iqm,
+    config_colors,
     curve_summary,
     load_results,
     per_seed_table,
+    plot_aggregate,
     plot_curves,
+    plot_generalisation,
     results_table,
+    shared_budget,
     task_order,
 )
 from sb3_symvd.experiments.stats import aggregate, iqm, mean_se_text, standard_error, stratified_bootstrap_ci
@@ -183,7 +190,60 @@ def test_plot_command_from_a_small_csv(tmp_path):
     assert (tmp_path / "distillation.png").stat().st_size > 10_000
     assert (tmp_path / "distillation_aggregate.png").stat().st_size > 10_000
     table = (tmp_path / "distillation.md").read_text()
-    assert "SymVD (ours)" in table and "teacher (measured)" in table and "0.45" in table
+    assert "| SymVD |" in table and "teacher (measured)" in table and "0.45" in table
+
+
+def test_merged_sweeps_get_one_colour_per_student_for_line_and_band_and_one_legend_entry(monkeypatch, tmp_path):
+    """A merged CSV names its own students (results/groups/d4_vs_c4.py): each gets its own colour, its band that
+    colour too, and one legend entry however many seeds each task has (the legend used to repeat 'name (n=5)' and
+    'name (n=3)', and every band was the default blue)."""
+    frame = small_results().replace({"config": {"sac": "C4 student", "naive": "D4 student"}})
+    frame = frame[~((frame.task == "block_pulling") & (frame.seed == 2))]  # 3 seeds on one task, 2 on the other
+    colors = config_colors(frame["config"])
+    assert len(set(colors.values())) == 3 and colors["symvd"] == COLORS["symvd"]
+    drawn = {}
+    save = plt.Figure.savefig
+
+    def keep(fig, *args, **kwargs):
+        drawn["figure"] = fig
+        return save(fig, *args, **kwargs)
+
+    monkeypatch.setattr(plt.Figure, "savefig", keep)
+    plot_curves(frame, tmp_path / "curves.png")
+    reward_ax = drawn["figure"].axes[0]
+    for line, band in zip(reward_ax.get_lines(), reward_ax.collections):
+        assert np.allclose(band.get_facecolor()[0][:3], matplotlib.colors.to_rgb(line.get_color()))
+    legends = [ax.get_legend() for ax in drawn["figure"].axes if ax.get_legend()] + drawn["figure"].legends
+    legend_texts = [text.get_text() for legend in legends for text in legend.texts]
+    assert sorted(legend_texts) == sorted(["C4 student", "D4 student", "SymVD", "teacher"])
+
+
+def test_the_aggregate_stops_at_the_budget_every_task_reaches(tmp_path):
+    frame = small_results()
+    longer = frame[(frame.task == "block_pulling") & (frame.step == 1000)].assign(step=1500)
+    frame = pd.concat([frame, longer], ignore_index=True)  # block pulling runs to 1500, block reaching to 1000
+    assert shared_budget(frame) == 1000
+    plot_aggregate(frame, tmp_path / "aggregate.png")
+    assert set(aggregate_iqm(frame[frame.step <= shared_budget(frame)])["runs"]) == {6}
+
+
+def test_generalisation_bars_name_the_turns_in_degrees(monkeypatch, tmp_path):
+    final = pd.DataFrame(
+        [
+            dict(config=c, task="block_reaching", seed=s, split=split, eval_reward=0.5)
+            for c in ("naive", "symvd")
+            for s in range(2)
+            for split in ("seen", "rotated_90deg", "rotated_180deg")
+        ]
+    )
+    drawn = {}
+    save = plt.Figure.savefig
+    monkeypatch.setattr(
+        plt.Figure, "savefig", lambda fig, *a, **k: (drawn.setdefault("figure", fig), save(fig, *a, **k))
+    )
+    plot_generalisation(final, tmp_path / "generalisation.png")
+    legend = drawn["figure"].axes[-1].get_legend()
+    assert [t.get_text() for t in legend.texts] == ["seen", "90°", "180°"]
 
 
 def test_results_table_reports_final_mean_and_standard_error():

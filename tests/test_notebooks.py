@@ -64,7 +64,7 @@ def test_results_notebook_draws_the_figures(tmp_path, monkeypatch):
         "SYMVD_NB_FIGURES": str(figures),
     }
     notebook = execute("results.ipynb", settings, monkeypatch)
-    assert "SymVD (ours)" in outputs(notebook)
+    assert "| SymVD |" in outputs(notebook)
     assert "orbit.csv not found" in outputs(notebook)
     assert (figures / "seven_task_distillation.png").is_file()
     assert (figures / "seven_task_distillation_aggregate.png").is_file()

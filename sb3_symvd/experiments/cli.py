@@ -129,7 +129,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep_arguments(run, ["block_reaching", "block_pulling"])
 
     plot = commands.add_parser("plot", formatter_class=HelpFormatter, help="figures and table from a sweep's CSV")
-    plot.add_argument("--results", required=True, nargs="+", help="the tidy CSV(s) written by `run`")
+    plot.add_argument(
+        "--results",
+        required=True,
+        nargs="+",
+        help="the tidy CSV(s) written by `run`, or the generalisation_final.csv written by `generalisation`",
+    )
     plot.add_argument(
         "--labels",
         nargs="+",
@@ -223,6 +228,15 @@ def exit_status(report) -> int:
     return 3 if report.busy else 0
 
 
+def _write_generalisation(final: pd.DataFrame, out: Path) -> int:
+    """``generalisation.md`` and ``generalisation.png`` in ``out`` from the final evaluations of every split."""
+    (out / "generalisation.md").write_text(generalisation_table(final) + "\n")
+    plot_generalisation(final, out / "generalisation.png")
+    print(generalisation_table(final))
+    print(f"wrote {out / 'generalisation.md'}, {out / 'generalisation.png'}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -234,9 +248,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace) -> int:
     if args.command == "plot":
+        if len(args.results) == 1 and "split" in pd.read_csv(args.results[0], nrows=1).columns:
+            return _write_generalisation(pd.read_csv(args.results[0]), Path(args.results[0]).parent)
         frame = combined_results(args.results, args.labels)
         prefix = Path(args.out) if args.out else Path(args.results[0]).with_suffix("")
-        for path in write_figures(frame, prefix, title=prefix.name):
+        for path in write_figures(frame, prefix, title=prefix.name.replace("_", " ")):
             print(f"wrote {path}")
         return 0
     if args.command == "run":
@@ -256,10 +272,7 @@ def _main(args: argparse.Namespace) -> int:
     final = collect_final_evals(specs)
     if not final.empty:
         final.to_csv(out / "generalisation_final.csv", index=False)
-        (out / "generalisation.md").write_text(generalisation_table(final) + "\n")
-        plot_generalisation(final, out / "generalisation.png")
-        print(generalisation_table(final))
-        print(f"wrote {out / 'generalisation_final.csv'}, {out / 'generalisation.md'}, {out / 'generalisation.png'}")
+        _write_generalisation(final, out)
     return exit_status(report)
 
 

@@ -45,7 +45,7 @@ class Configuration:
 CONFIGURATIONS: dict[str, Configuration] = {
     "sac": Configuration("SAC (NoDistill+NonEqui)", "CnnPolicy", "none"),
     "naive": Configuration("NaiveDistill+NonEqui", "CnnPolicy", "naive", "pd"),
-    "symvd": Configuration("SymVD (ours)", "EquiCnnPolicy", "symmetric", "pd"),
+    "symvd": Configuration("SymVD", "EquiCnnPolicy", "symmetric", "pd"),
     "naive_equi": Configuration("NaiveDistill+Equi", "EquiCnnPolicy", "naive", "pd"),
     "naive_constant": Configuration("NaiveDistill+NonEqui, constant lambda=1", "CnnPolicy", "naive", "constant"),
     "orbit": Configuration("OrbitDistill+Equi", "EquiCnnPolicy", "orbit", "pd"),
