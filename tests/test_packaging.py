@@ -232,3 +232,19 @@ def test_wheel_contents(tmp_path):
 
 def test_installed_version_is_the_package_version():
     assert version("sb3-symvd") == sb3_symvd.__version__
+
+
+def test_the_floors_check_pins_exactly_the_floors_of_setup_cfg():
+    """``scripts/floors.txt`` (what ``scripts/check_floors.sh`` installs) pins every ``>=`` floor of the base
+    requirements and the zoo extra at its floor (torch excepted: the check installs the CPU build)."""
+    requirements = [
+        line.strip()
+        for section in (SETUP_CFG["options"]["install_requires"], SETUP_CFG["options.extras_require"]["zoo"])
+        for line in section.splitlines()
+        if ">=" in line
+    ]
+    floors = {_normalise(line.split(">=")[0]): line.split(">=")[1].split(",")[0] for line in requirements}
+    floors.pop("torch")
+    pins = (REPO / "scripts" / "floors.txt").read_text().splitlines()
+    pinned = {_normalise(name): version for name, version in (p.split("==") for p in pins if p and p[0].isalpha())}
+    assert pinned == floors
