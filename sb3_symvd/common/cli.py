@@ -43,11 +43,13 @@ class EnvKwargs(argparse.Action):
         kwargs.setdefault("metavar", "KEY:VALUE")
         super().__init__(option_strings, dest, **kwargs)
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option: Any = None):
+    def __call__(
+        self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option_string: Any = None
+    ) -> None:
         try:
             setattr(namespace, self.dest, parse_env_kwargs(values))
         except ValueError as error:
-            parser.error(f"{option}: {error}")
+            parser.error(f"{option_string}: {error}")
 
 
 def parse_env_kwargs(items: Sequence[str]) -> dict[str, Any]:
