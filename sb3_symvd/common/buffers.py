@@ -169,6 +169,9 @@ class TeacherLabelled:
     _row_fields: tuple[str, ...] = ("actions", "rewards", "dones", "timeouts", "teacher_actions", "is_demo")
     #: Arrays whose values are row indices (remapped when the buffer is unrolled by :meth:`right_size`).
     _row_index_fields: tuple[str, ...] = ()
+    #: Grow (``_grow_for_add``) instead of wrapping until :meth:`right_size` fits the buffer to a run (a class
+    #: default too, for buffers pickled before it existed).
+    grow_on_add: bool = False
 
     # attributes of the SB3 buffer this is mixed into
     buffer_size: int
@@ -187,7 +190,6 @@ class TeacherLabelled:
         self.teacher_actions = np.full((self.buffer_size, self.n_envs, self.action_dim), np.nan, dtype=np.float32)
         self.is_demo = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
         self.max_buffer_size = self.buffer_size  # rows per env, the capacity asked for (``right_size`` bound)
-        #: Grow (``_grow_for_add``) instead of wrapping until :meth:`right_size` fits the buffer to a run.
         self.grow_on_add = False
         self._last_done = np.ones(self.n_envs, dtype=bool)  # whether each env's last stored row ended its episode
         self._staged: tuple[np.ndarray | None, bool] | None = None
