@@ -21,7 +21,6 @@ import dataclasses
 import importlib
 import json
 import math
-import os
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -390,7 +389,7 @@ def _run_locked(spec: RunSpec) -> dict[str, Any]:
             tb_log_name=spec.config,
             reset_num_timesteps=resume is None,
         )
-        save_final_model(model, run_dir / "model.zip")
+        model.save(run_dir / "model.zip")  # atomic (AtomicSaveMixin): a failed save leaves the previous file whole
         # one episode-seed schedule for every split: with init_rotation, episode j of a turned split is episode j
         # of "seen" turned (tests/test_envs.py), so the splits compare the same scenes, paired
         splits = dict(spec.final_eval_env_kwargs) or ({"final": {}} if spec.preset.final_eval else {})
@@ -429,17 +428,6 @@ def _check_same_run(spec: RunSpec) -> None:
             f"{spec.path} holds a checkpoint of a run with other settings than {spec.name} asks for (see its "
             "spec.json): use another --out folder, or delete that run folder to start it again"
         )
-
-
-def save_final_model(model: Any, path: Path) -> None:
-    """``model.save`` to a temporary file beside ``path``, then renamed over it: a failed save leaves the previous
-    file whole."""
-    partial = path.with_name(f"{path.stem}.tmp-{os.getpid()}.zip")
-    try:
-        model.save(partial)
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
 
 
 def load_spec(run_dir: str | Path) -> RunSpec:

@@ -17,7 +17,6 @@ the same data, model and optimisation settings (the budget and the evaluation sc
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +27,7 @@ import torch as th
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
+from sb3_symvd.common.atomic import atomic_path
 from sb3_symvd.envs import TASK_TABLE
 from sb3_symvd.teachers.evaluation import EvaluationResult, evaluate_teacher, make_seeded_vec_env
 from sb3_symvd.teachers.export import IMAGE_KEY, read_lerobot
@@ -98,9 +98,8 @@ def random_shift(images: th.Tensor, pad: int, generator: th.Generator) -> th.Ten
 
 
 def _save_atomically(payload: Any, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    th.save(payload, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as partial:
+        th.save(payload, partial)
 
 
 def train_tiny_vla(
