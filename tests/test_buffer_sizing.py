@@ -23,6 +23,7 @@ def _env(n_envs=1, time_limit=True):
 
 def _model(buffer_size=1_000, **kwargs):
     defaults = dict(n_demo_episodes=DEMOS, learning_starts=10_000, distill="naive", policy_kwargs={"net_arch": [8]})
+    defaults["batch_size"] = 16  # <= buffer_size (50 below)
     env = kwargs.pop("env", None) or _env()
     return SymVDSAC("MlpPolicy", env, teacher=BiasedTeacher(), buffer_size=buffer_size, seed=0, **defaults | kwargs)
 
