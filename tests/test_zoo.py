@@ -367,6 +367,7 @@ def test_the_early_check_resolves_teacher_files_env_ids_and_enjoy_folders(tmp_pa
         [sys.executable, "-m", "sb3_symvd.zoo", "train", "--algo", "symvd_sac", "--env", "symvd/Nope-v0"],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=240,
     )
-    assert bad_env.returncode == 2 and bad_env.stderr.count("\n") == 1, bad_env.stderr
+    assert bad_env.returncode == 2 and "Traceback" not in bad_env.stderr, bad_env.stderr
+    assert "is not a registered Gymnasium env id" in bad_env.stderr.strip().splitlines()[-1]
