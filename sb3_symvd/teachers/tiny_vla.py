@@ -119,7 +119,7 @@ def preprocess_images(images: np.ndarray | Sequence[np.ndarray], size: int) -> t
     """uint8 ``(H, W, 3)`` images -> uint8 ``(n, 3, size, size)`` (PIL bilinear resize: the same in training and
     serving)."""
     resized = [
-        np.asarray(Image.fromarray(np.asarray(image, dtype=np.uint8)).resize((size, size), Image.BILINEAR))
+        np.asarray(Image.fromarray(np.asarray(image, dtype=np.uint8)).resize((size, size), Image.Resampling.BILINEAR))
         for image in images
     ]
     return th.as_tensor(np.stack(resized)).permute(0, 3, 1, 2).contiguous()
