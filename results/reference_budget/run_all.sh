@@ -7,7 +7,8 @@
 #            (symvd_success_demos: only the successful demo episodes stored; symvd_demo_bc: every action dim
 #            distilled on the demo rows)
 #   phase1/  block pulling and object picking, 3 seeds, 10,000 updates: naive, naive_equi, symvd, orbit_planar,
-#            equi_sac, and symvd_success_demos (the phase-0 variant that changed the outcome, an extra configuration)
+#            equi_sac, and the two phase-0 variants that changed the outcome (symvd_success_demos, symvd_demo_bc) as
+#            extra, labelled configurations
 # Resumable: finished runs are skipped, an unfinished run resumes from its last checkpoint (within a machine: the
 # checkpoints are not committed). A background loop commits every finished run's markers every 5 minutes; each
 # phase's CSV, figures and tables are committed when its sweep ends.
