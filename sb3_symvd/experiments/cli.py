@@ -87,7 +87,18 @@ def _json_dict(text: str) -> dict[str, Any]:
 
 
 def _task_or_all(name: str) -> str:
-    return name if name == "all" else task_key(name)
+    """``all``, a package task in any form (-> its key), or another env the runner takes (a registered Gymnasium id,
+    ``module:EnvClass``, checked by ``runs.env_id_for`` before any run)."""
+    if name == "all":
+        return name
+    try:
+        return task_key(name)
+    except argparse.ArgumentTypeError:
+        import gymnasium as gym
+
+        if ":" in name or name in gym.registry:
+            return name
+        raise
 
 
 def _add_sweep_arguments(parser: argparse.ArgumentParser, default_tasks: list[str]) -> None:
