@@ -27,7 +27,7 @@ import pandas as pd  # noqa: E402
 
 from sb3_symvd.experiments import collect, get_preset, plan_runs  # noqa: E402
 from sb3_symvd.experiments.configs import CONFIGURATIONS  # noqa: E402
-from sb3_symvd.experiments.plotting import COLORS, task_order  # noqa: E402
+from sb3_symvd.experiments.plotting import config_colors, task_order  # noqa: E402
 from sb3_symvd.experiments.stats import MIN_RUNS_FOR_IQM, aggregate, mean_se_text, standard_error  # noqa: E402
 
 ROOT = Path("results/reference_budget")
@@ -38,15 +38,6 @@ PHASES = {
 }
 LAST_EVALS = 3  # the final reward: the mean of this many last evaluations
 TARGET_ALPHA = 1.05  # R_target = TARGET_ALPHA * teacher reward (SymVDSAC's default)
-EXTRA_COLORS = {"equi_sac": "tab:olive", "symvd_success_demos": "tab:pink", "symvd_demo_bc": "tab:cyan"}
-
-
-def color(config: str) -> str | None:
-    return COLORS.get(config, EXTRA_COLORS.get(config))
-
-
-def label(config: str) -> str:
-    return f"{config}: {CONFIGURATIONS[config].label}" if config in CONFIGURATIONS else config
 
 
 def first_reaching(run: pd.DataFrame, threshold: float, column: str) -> float:
@@ -188,14 +179,15 @@ def per_seed_table(runs: pd.DataFrame) -> str:
 def plot_curves(frame: pd.DataFrame, runs: pd.DataFrame, path: Path, title: str) -> None:
     """Reward against updates per task (mean ± s.e. over seeds, teacher dashed)."""
     tasks = task_order(frame["task"].unique())
+    colors = config_colors(frame["config"].unique())
     fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 4.2), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         part = frame[frame.task == task]
         for config in _ordered_configs(part["config"]):
             curve = part[part.config == config].groupby("updates")["eval_reward"]
             mean, se, n = curve.mean(), curve.agg(standard_error), curve.count()
-            ax.plot(mean.index, mean, color=color(config), label=f"{config} (n={int(n.max())})")
-            ax.fill_between(mean.index, mean - se, mean + se, color=color(config), alpha=0.2, linewidth=0)
+            ax.plot(mean.index, mean, color=colors[config], label=f"{config} (n={int(n.max())})")
+            ax.fill_between(mean.index, mean - se, mean + se, color=colors[config], alpha=0.2, linewidth=0)
         teacher = runs[runs.task == task]["teacher"].mean()
         ax.axhline(teacher, color="black", linestyle="--", linewidth=1, label="teacher")
         ax.set(title=task.replace("_", " "), xlabel="gradient updates", ylim=(-0.05, 1.05))
@@ -213,6 +205,7 @@ def plot_lambdas(frame: pd.DataFrame, path: Path, title: str) -> None:
     distilling = frame.dropna(subset=["lambda"])
     if distilling.empty:
         return
+    colors = config_colors(frame["config"].unique())  # the colours of the reward figure
     tasks = task_order(distilling["task"].unique())
     configs = _ordered_configs(distilling["config"])
     fig, axes = plt.subplots(
@@ -224,7 +217,7 @@ def plot_lambdas(frame: pd.DataFrame, path: Path, title: str) -> None:
             ax = axes[row][col]
             part = distilling[(distilling.task == task) & (distilling.config == config)]
             for _, run in part.groupby("seed"):
-                ax.plot(run["updates"], run["lambda"], color=color(config), linewidth=1)
+                ax.plot(run["updates"], run["lambda"], color=colors[config], linewidth=1)
             ax.set_ylim(-0.05 * top, top)
             ax.grid(alpha=0.3)
             ax.set_title(f"{config}, {task.replace('_', ' ')}", fontsize=8)

@@ -79,12 +79,17 @@ class RunSpec:
     def path(self) -> Path:
         return Path(self.run_dir)
 
+    def matches_stored(self) -> bool:
+        """Whether the folder's ``spec.json`` records this run (:func:`_identity`); ``False`` without one."""
+        stored_path = self.path / "spec.json"
+        stored = json.loads(stored_path.read_text()) if stored_path.is_file() else {}
+        return _identity(stored) == _identity(json.loads(json.dumps(self.to_json(), default=str)))
+
     def is_done(self) -> bool:
         """Whether this run has finished; raises if its folder holds a finished run with other settings."""
         if not (self.path / "done.json").is_file():
             return False
-        stored = json.loads((self.path / "spec.json").read_text())
-        if _identity(stored) != _identity(json.loads(json.dumps(self.to_json(), default=str))):
+        if not self.matches_stored():
             raise ValueError(
                 f"{self.path} holds a finished run with other settings than {self.name} asks for (see its spec.json): "
                 "use another --out folder, or delete that run to redo it"
@@ -360,9 +365,13 @@ def _run_locked(spec: RunSpec) -> dict[str, Any]:
     th.set_num_threads(1)
     run_dir = spec.path
     resume = latest_checkpoint(run_dir) if spec.preset.checkpoint_freq else None
-    if resume is not None:
-        _check_same_run(spec)
-    else:
+    if resume is not None and not spec.matches_stored():
+        # a checkpoint is resumed only by the run that wrote it: other settings would silently mix two runs
+        raise ValueError(
+            f"{spec.path} holds a checkpoint of a run with other settings than {spec.name} asks for (see its "
+            "spec.json): use another --out folder, or delete that run folder to start it again"
+        )
+    if resume is None:
         for stale in ("progress.csv", "done.json", "tb", "model.zip"):
             target = run_dir / stale
             if target.is_dir():
@@ -417,17 +426,6 @@ def _run_locked(spec: RunSpec) -> dict[str, Any]:
     (run_dir / "done.json").write_text(json.dumps(summary, indent=2))
     remove_checkpoints(run_dir)
     return summary
-
-
-def _check_same_run(spec: RunSpec) -> None:
-    """A checkpoint is resumed only by the run that wrote it: other settings would silently mix two runs."""
-    stored_path = spec.path / "spec.json"
-    stored = json.loads(stored_path.read_text()) if stored_path.is_file() else {}
-    if _identity(stored) != _identity(json.loads(json.dumps(spec.to_json(), default=str))):
-        raise ValueError(
-            f"{spec.path} holds a checkpoint of a run with other settings than {spec.name} asks for (see its "
-            "spec.json): use another --out folder, or delete that run folder to start it again"
-        )
 
 
 def load_spec(run_dir: str | Path) -> RunSpec:
