@@ -31,10 +31,10 @@ from sb3_symvd.experiments.plotting import config_colors, task_order  # noqa: E4
 from sb3_symvd.experiments.stats import MIN_RUNS_FOR_IQM, aggregate, mean_se_text, standard_error  # noqa: E402
 
 ROOT = Path("results/reference_budget")
-#: phase folder -> (experiment, tasks, preset overrides)
+#: phase folder -> (experiments, tasks, preset overrides)
 PHASES = {
-    "phase0": ("reference_phase0", ["block_pulling"], {"total_timesteps": 15_000}),
-    "phase1": ("reference", ["block_pulling", "object_picking"], {}),
+    "phase0": (("reference_phase0",), ["block_pulling"], {"total_timesteps": 15_000}),
+    "phase1": (("reference", "reference_variants"), ["block_pulling", "object_picking"], {}),
 }
 LAST_EVALS = 3  # the final reward: the mean of this many last evaluations
 TARGET_ALPHA = 1.05  # R_target = TARGET_ALPHA * teacher reward (SymVDSAC's default)
@@ -231,18 +231,24 @@ def plot_lambdas(frame: pd.DataFrame, path: Path, title: str) -> None:
 
 
 def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
-    experiment, tasks, overrides = PHASES[phase]
+    experiments, tasks, overrides = PHASES[phase]
     preset = get_preset("reference").with_overrides(overrides)
-    specs = plan_runs(experiment, tasks, list(range(seeds)), preset, ROOT / phase)
-    frame = collect(specs)
-    if frame.empty:
+    out = ROOT / phase
+    specs, frames = [], []
+    for experiment in experiments:  # one tidy CSV per experiment, as the sweep writes it
+        experiment_specs = plan_runs(experiment, tasks, list(range(seeds)), preset, out)
+        frame = collect(experiment_specs)
+        if not frame.empty:
+            frame.to_csv(out / f"{experiment}.csv", index=False)
+            specs += experiment_specs
+            frames.append(frame)
+    if not frames:
         print(f"{phase}: no finished run yet")
         return None
-    out = ROOT / phase
-    frame.to_csv(out / f"{experiment}.csv", index=False)
+    frame = pd.concat(frames, ignore_index=True)
     runs = per_run(frame, specs)
     runs.to_csv(out / "per_run.csv", index=False)
-    text = [f"# {phase}: {experiment} ({len(runs)} finished runs)", "", summary_table(runs), ""]
+    text = [f"# {phase}: {', '.join(experiments)} ({len(runs)} finished runs)", "", summary_table(runs), ""]
     iqm = iqm_table(runs)
     if iqm:
         text += ["IQM over tasks and seeds (configurations with at least 4 runs):", "", iqm, ""]

@@ -7,8 +7,9 @@
 #            (symvd_success_demos: only the successful demo episodes stored; symvd_demo_bc: every action dim
 #            distilled on the demo rows)
 #   phase1/  block pulling and object picking, 3 seeds, 10,000 updates: naive, naive_equi, symvd, orbit_planar,
-#            equi_sac, and the two phase-0 variants that changed the outcome (symvd_success_demos, symvd_demo_bc) as
-#            extra, labelled configurations
+#            equi_sac (experiment `reference`, the paper's protocol as written); then, in the same folder, the two
+#            phase-0 variants that changed the outcome (experiment `reference_variants`: symvd_success_demos,
+#            symvd_demo_bc) as extra, labelled configurations
 # Resumable: finished runs are skipped, an unfinished run resumes from its last checkpoint (within a machine: the
 # checkpoints are not committed). A background loop commits every finished run's markers every 5 minutes; each
 # phase's CSV, figures and tables are committed when its sweep ends.
@@ -38,6 +39,8 @@ sweep() {  # phase, experiment, tasks..., then -- and extra arguments
 for phase in $PHASES; do
   case $phase in
     phase0) sweep phase0 reference_phase0 --tasks block_pulling --set total_timesteps=15000 || exit $? ;;
-    phase1) sweep phase1 reference --tasks block_pulling object_picking || exit $? ;;
+    phase1)
+      sweep phase1 reference --tasks block_pulling object_picking || exit $?
+      sweep phase1 reference_variants --tasks block_pulling object_picking || exit $? ;;
   esac
 done

@@ -76,11 +76,12 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     # (preset cpu_lightweight) and with them biased in the world frame (cpu_lightweight_world_bias)
     "orbit": ("orbit", "orbit_planar", "symvd", "naive_equi"),
     # the reference budget (preset ``reference``): phase 0 diagnoses SymVD's protocol against the control and two
-    # variants of its demonstrations; phase 1 is the comparison itself, the paper's protocol as written, plus the
-    # phase-0 variants that changed the outcome (both: every seed of each ended above every SymVD seed on block
-    # pulling) as extra, labelled configurations
+    # variants of its demonstrations; phase 1 is the comparison itself, the paper's protocol as written
+    # (``reference``), then the phase-0 variants that changed the outcome (both: every seed of each ended above every
+    # SymVD seed on block pulling) as extra, labelled configurations (``reference_variants``, swept after it)
     "reference_phase0": ("symvd", "equi_sac", "symvd_success_demos", "symvd_demo_bc"),
-    "reference": ("naive", "naive_equi", "symvd", "orbit_planar", "equi_sac", "symvd_success_demos", "symvd_demo_bc"),
+    "reference": ("naive", "naive_equi", "symvd", "orbit_planar", "equi_sac"),
+    "reference_variants": ("symvd_success_demos", "symvd_demo_bc"),
     # the paper's baseline experiment (Fig. results2): a VLA-style teacher on the front view, served over /act
     # (preset cpu_vla); the orbit configurations do not apply to it (plan.check_orbit_teachers)
     "vla_baseline": ("sac", "naive", "symvd", "naive_equi"),
