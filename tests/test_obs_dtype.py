@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import SAC
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
 
 import sb3_symvd.envs  # noqa: F401  (registers the symvd/ ids)
 
@@ -40,19 +41,43 @@ def test_stock_sb3_cnn_policy_trains_on_uint8_observations():
     assert model.replay_buffer.observations.dtype == np.uint8 and model._n_updates == 8
 
 
+#: The reference Equi-SAC's SAC settings (``experiments.configs.SAC_KWARGS``), as a user passes them to stock SAC:
+#: with SB3's default temperature (1.0) the entropy bonus swamps the sparse reward of 1.
+REFERENCE_SAC = dict(learning_rate=1e-3, batch_size=64, tau=0.01, ent_coef="auto_0.01", target_entropy=-5.0)
+
+
+def prefill_with_planner(model: SAC, env: gym.Env, n_episodes: int, seed: int) -> int:
+    """Store ``n_episodes`` of the task's scripted planner in ``model``'s stock ``ReplayBuffer`` (uint8 rows), the
+    way an SB3 user pre-fills demonstrations; returns how many succeeded."""
+    successes = 0
+    obs, _ = env.reset(seed=seed)
+    for _ in range(n_episodes):
+        while True:
+            action = env.unwrapped.planner_action()
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            model.replay_buffer.add(
+                obs[None], next_obs[None], action[None], np.array([reward]), np.array([terminated]), [info]
+            )
+            obs = next_obs
+            if terminated or truncated:
+                successes += int(info["is_success"])
+                obs, _ = env.reset()
+                break
+    return successes
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=False,
-    reason="measured once: 0.00 before and 0.00 after 6,000 steps (seed 0): stock SAC from scratch, with no "
-    "demonstrations, does not solve sparse-reward block reaching in this budget; a learning check for the uint8 "
-    "path needs a signal SAC can reach (demonstrations in the buffer, or a float-observation twin to compare)",
-)
 def test_stock_sb3_sac_learns_block_reaching_from_uint8_observations():
-    """Plain ``SAC("CnnPolicy", env)`` improves on block reaching (64x64, 20-step episodes) within 6,000 steps:
-    its deterministic policy succeeds more often than before training."""
-    env = gym.make(ENV_ID, obs_size=64, max_episode_steps=20, obs_dtype="uint8")
-    model = SAC("CnnPolicy", env, buffer_size=10_000, learning_starts=500, batch_size=64, seed=0)
-    before, _ = evaluate_policy(model, env, n_eval_episodes=20, deterministic=True)
-    model.learn(6_000)
-    after, _ = evaluate_policy(model, env, n_eval_episodes=20, deterministic=True)
-    assert after >= before + 0.2, (before, after)
+    """Plain ``SAC("CnnPolicy", env)`` with the reference SAC settings and 50 planner episodes in its stock buffer
+    learns block reaching (64x64 uint8 heightmaps, 10-step episodes) within 1,000 steps: its deterministic policy
+    gains at least 0.3 over 20 episodes (measured 0.0 -> 0.7 at seed 0; seeds 1 and 2 pass too). Without the
+    demonstrations and with SB3's default temperature it measured 0.0 after 6,000 steps."""
+    seed = 0
+    env = gym.make(ENV_ID, obs_size=64, max_episode_steps=10, obs_dtype="uint8")
+    model = SAC("CnnPolicy", env, buffer_size=5_000, learning_starts=0, seed=seed, **REFERENCE_SAC)
+    assert prefill_with_planner(model, env, 50, seed=seed + 1000) == 50
+    assert model.replay_buffer.observations.dtype == np.uint8
+    before, _ = evaluate_policy(model, Monitor(env), n_eval_episodes=20, deterministic=True)
+    model.learn(1_000)
+    after, _ = evaluate_policy(model, Monitor(env), n_eval_episodes=20, deterministic=True)
+    assert after >= before + 0.3, (before, after)
