@@ -31,10 +31,12 @@ from sb3_symvd.experiments.plotting import config_colors, task_order  # noqa: E4
 from sb3_symvd.experiments.stats import MIN_RUNS_FOR_IQM, aggregate, mean_se_text, standard_error  # noqa: E402
 
 ROOT = Path("results/reference_budget")
-#: phase folder -> (experiments, tasks, preset overrides)
+#: phase (its output folder) -> (folder of its runs, experiments, tasks, preset overrides)
 PHASES = {
-    "phase0": (("reference_phase0",), ["block_pulling"], {"total_timesteps": 15_000}),
-    "phase1": (("reference", "reference_variants"), ["block_pulling", "object_picking"], {}),
+    "phase0": ("phase0", ("reference_phase0",), ["block_pulling"], {"total_timesteps": 15_000}),
+    "phase1": ("phase1", ("reference", "reference_variants"), ["block_pulling", "object_picking"], {}),
+    # adaptive against constant lambda: its naive runs are phase 1's
+    "phase2": ("phase1", ("adaptive",), ["block_pulling"], {}),
 }
 LAST_EVALS = 3  # the final reward: the mean of this many last evaluations
 TARGET_ALPHA = 1.05  # R_target = TARGET_ALPHA * teacher reward (SymVDSAC's default)
@@ -231,12 +233,13 @@ def plot_lambdas(frame: pd.DataFrame, path: Path, title: str) -> None:
 
 
 def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
-    experiments, tasks, overrides = PHASES[phase]
+    runs_folder, experiments, tasks, overrides = PHASES[phase]
     preset = get_preset("reference").with_overrides(overrides)
     out = ROOT / phase
+    out.mkdir(exist_ok=True)
     specs, frames = [], []
     for experiment in experiments:  # one tidy CSV per experiment, as the sweep writes it
-        experiment_specs = plan_runs(experiment, tasks, list(range(seeds)), preset, out)
+        experiment_specs = plan_runs(experiment, tasks, list(range(seeds)), preset, ROOT / runs_folder)
         frame = collect(experiment_specs)
         if not frame.empty:
             frame.to_csv(out / f"{experiment}.csv", index=False)

@@ -10,6 +10,9 @@
 #            equi_sac (experiment `reference`, the paper's protocol as written); then, in the same folder, the two
 #            phase-0 variants that changed the outcome (experiment `reference_variants`: symvd_success_demos,
 #            symvd_demo_bc) as extra, labelled configurations
+#   phase2   adaptive against constant lambda (experiment `adaptive`: naive with the PD weight, naive_constant with
+#            lambda = 1) on block pulling, 3 seeds, 10,000 updates: its runs live in phase1/ (the naive runs are
+#            phase 1's), the collected tables and figures in phase2/
 # Resumable: finished runs are skipped, an unfinished run resumes from its last checkpoint (within a machine: the
 # checkpoints are not committed). A background loop commits every finished run's markers every 5 minutes; each
 # phase's CSV, figures and tables are committed when its sweep ends.
@@ -19,7 +22,7 @@ set -u
 cd "$(git rev-parse --show-toplevel)"
 WORKERS=${WORKERS:-2}
 OUT=results/reference_budget
-PHASES=${PHASES:-phase0 phase1}
+PHASES=${PHASES:-phase0 phase1 phase2}
 commit_finished() {  # the markers of every finished run not yet committed, plus the given outputs
   scripts/commit_results.sh "$1" "$OUT" "${@:2}"
 }
@@ -42,5 +45,9 @@ for phase in $PHASES; do
     phase1)
       sweep phase1 reference --tasks block_pulling object_picking || exit $?
       sweep phase1 reference_variants --tasks block_pulling object_picking || exit $? ;;
+    phase2)
+      sweep phase1 adaptive --tasks block_pulling || exit $?
+      python results/reference_budget/collect.py --phases phase2
+      commit_finished "results/reference_budget: phase2 tables and figures" $(git ls-files --others --modified --exclude-standard "$OUT/phase2") ;;
   esac
 done
