@@ -125,7 +125,8 @@ def summary_table(runs: pd.DataFrame) -> str:
                 )
                 + " |"
             )
-        teacher = part["teacher"]
+        # one value per seed: the runs of a seed share its demonstrations, so counting runs would overstate n
+        teacher = part.groupby("seed")["teacher"].mean()
         lines.append(
             f"| {task.replace('_', ' ')} | teacher (its demonstrations) | {mean_se_text(teacher.to_numpy())} |"
             + " |" * 5
