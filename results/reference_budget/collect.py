@@ -40,6 +40,7 @@ PHASES = {
 }
 LAST_EVALS = 3  # the final reward: the mean of this many last evaluations
 TARGET_ALPHA = 1.05  # R_target = TARGET_ALPHA * teacher reward (SymVDSAC's default)
+MORE_SEEDS_MARGIN = 0.35  # configurations ending closer than this after 3 seeds get 5 (the protocol, fixed in advance)
 
 
 def first_reaching(run: pd.DataFrame, threshold: float, column: str) -> float:
@@ -264,11 +265,42 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
     return runs
 
 
+def configs_needing_seeds(runs: pd.DataFrame, configs, margin: float, seeds: int) -> dict[str, list[str]]:
+    """Per task whose ``configs`` all have ``seeds`` finished seeds: the configurations whose final reward (mean over
+    seeds of the last 3 evaluations) lies within ``margin`` of another's, which the protocol gives more seeds."""
+    needing = {}
+    for task in task_order(runs["task"].unique()):
+        part = runs[(runs.task == task) & runs.config.isin(configs)]
+        counts = part.groupby("config")["seed"].nunique()
+        if set(counts.index) != set(configs) or counts.min() < seeds:
+            continue  # decided only once every configuration has its seeds
+        means = part.groupby("config")["final"].mean()
+        close = {a for a in means.index for b in means.index if a != b and abs(means[a] - means[b]) < margin}
+        if close:
+            needing[task] = [c for c in configs if c in close]
+    return needing
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--phases", nargs="+", default=list(PHASES), choices=list(PHASES))
     parser.add_argument("--seeds", type=int, default=5, help="seeds to look for (missing ones are skipped)")
+    parser.add_argument(
+        "--more-seeds",
+        action="store_true",
+        help="print, per task, phase 1's configurations (experiment reference) that end within 0.35 of another "
+        "after 3 seeds ('<task> <config>...' lines), which the protocol runs to 5 seeds; writes nothing",
+    )
     args = parser.parse_args()
+    if args.more_seeds:
+        _, experiments, tasks, _ = PHASES["phase1"]
+        specs = plan_runs(experiments[0], tasks, list(range(3)), get_preset("reference"), ROOT / "phase1")
+        frame = collect(specs)
+        configs = sorted({spec.config for spec in specs}, key=list(CONFIGURATIONS).index)
+        needing = configs_needing_seeds(per_run(frame, specs), configs, MORE_SEEDS_MARGIN, 3) if len(frame) else {}
+        for task, names in needing.items():
+            print(task, *names)
+        return
     for phase in args.phases:
         collect_phase(phase, args.seeds)
 

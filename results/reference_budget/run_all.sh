@@ -7,7 +7,9 @@
 #            (symvd_success_demos: only the successful demo episodes stored; symvd_demo_bc: every action dim
 #            distilled on the demo rows)
 #   phase1/  block pulling and object picking, 3 seeds, 10,000 updates: naive, naive_equi, symvd, orbit_planar,
-#            equi_sac (experiment `reference`, the paper's protocol as written); then, in the same folder, the two
+#            equi_sac (experiment `reference`, the paper's protocol as written); seeds 3-4 for every configuration
+#            whose final reward after 3 seeds lies within 0.35 of another's (collect.py --more-seeds, decided per
+#            task before any of those runs); then, in the same folder, the two
 #            phase-0 variants that changed the outcome (experiment `reference_variants`: symvd_success_demos,
 #            symvd_demo_bc) as extra, labelled configurations
 #   phase2   adaptive against constant lambda (experiment `adaptive`: naive with the PD weight, naive_constant with
@@ -39,15 +41,27 @@ sweep() {  # phase, experiment, tasks..., then -- and extra arguments
   commit_finished "results/reference_budget: $phase sweep ended (status $status; cumulative CSV, figures, markers)" $outputs
   return $status
 }
+collected() {  # a phase's tables and figures over all its seeds (a sweep of some seeds writes only theirs)
+  python results/reference_budget/collect.py --phases "$1"
+  [ "$1" = phase1 ] && python -m sb3_symvd.experiments plot --results "$OUT/phase1/reference.csv"
+  commit_finished "results/reference_budget: $1 tables and figures (all seeds)" \
+    $(git ls-files --others --modified --exclude-standard "$OUT/$1" | grep -E '\.(csv|md|png)$')
+}
 for phase in $PHASES; do
   case $phase in
     phase0) sweep phase0 reference_phase0 --tasks block_pulling --set total_timesteps=15000 || exit $? ;;
     phase1)
       sweep phase1 reference --tasks block_pulling object_picking || exit $?
-      sweep phase1 reference_variants --tasks block_pulling object_picking || exit $? ;;
+      # the protocol, fixed before the runs: configurations ending within 0.35 of another after 3 seeds get seeds 3-4
+      mapfile -t closer < <(python results/reference_budget/collect.py --more-seeds)
+      for line in "${closer[@]}"; do
+        read -r task configs <<< "$line"
+        sweep phase1 reference --tasks "$task" --configs $configs --seeds 2 --first-seed 3 || exit $?
+      done
+      sweep phase1 reference_variants --tasks block_pulling object_picking || exit $?
+      collected phase1 ;;
     phase2)
       sweep phase1 adaptive --tasks block_pulling || exit $?
-      python results/reference_budget/collect.py --phases phase2
-      commit_finished "results/reference_budget: phase2 tables and figures" $(git ls-files --others --modified --exclude-standard "$OUT/phase2") ;;
+      collected phase2 ;;
   esac
 done
