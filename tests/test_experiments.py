@@ -31,7 +31,14 @@ from sb3_symvd.experiments.plotting import (
     shared_budget,
     task_order,
 )
-from sb3_symvd.experiments.stats import aggregate, iqm, mean_se_text, standard_error, stratified_bootstrap_ci
+from sb3_symvd.experiments.stats import (
+    aggregate,
+    iqm,
+    mean_se_text,
+    probability_of_improvement,
+    standard_error,
+    stratified_bootstrap_ci,
+)
 from sb3_symvd.symvd_sac.lambda_controller import DEFAULT_LAMBDA_MAX
 
 TOY = "toy_env:ToyReachGraspEnv"
@@ -326,6 +333,22 @@ def test_stratified_bootstrap_by_hand():
     assert (point, low, high) == (1.5, 1.0, 1.5)
     resampled_means = aggregate([np.array([0.0, 1.0])], n_resamples=4000)  # n = 2: the mean, 0, 0.5 or 1
     assert (resampled_means.point, resampled_means.low, resampled_means.high) == (0.5, 0.0, 1.0)
+
+
+def test_probability_of_improvement_by_hand():
+    """Mann-Whitney per task, ties one half, averaged over tasks; X = (0.5, 0.6, 0.2) against Y = (0.4, 0.3, 0.55):
+    0.5 beats two, 0.6 three, 0.2 none, so 5 of 9 pairs."""
+    point, low, high = probability_of_improvement([np.array([0.5, 0.6, 0.2])], [np.array([0.4, 0.3, 0.55])])
+    assert point == pytest.approx(5 / 9) and low <= point <= high
+    assert probability_of_improvement([np.array([0.0, 1.0])], [np.array([0.0, 1.0])])[0] == 0.5  # ties and swaps
+    # two tasks: X always above Y on one, always below on the other -> 0.5, and no resample can move either task
+    assert probability_of_improvement([np.ones(3), np.zeros(3)], [np.zeros(3), np.ones(3)]) == (0.5, 0.5, 0.5)
+    # X = (0, 1) against Y = (0.5): a resample of X is (0, 0), (1, 1) or mixed, P = 0, 1, 0.5 -> interval [0, 1]
+    assert probability_of_improvement([np.array([0.0, 1.0])], [np.array([0.5])], n_resamples=4000) == (0.5, 0.0, 1.0)
+    with pytest.raises(ValueError, match="same tasks"):
+        probability_of_improvement([np.ones(3)], [np.ones(3), np.ones(3)])
+    with pytest.raises(ValueError, match="at least one score"):
+        probability_of_improvement([np.ones(3)], [np.array([])])
 
 
 def test_aggregate_says_mean_below_four_runs():

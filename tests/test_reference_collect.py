@@ -52,3 +52,14 @@ def test_the_teacher_row_counts_seeds_not_runs(reference_collect):
     table = reference_collect.summary_table(runs)
     teacher_row = next(line for line in table.splitlines() if "teacher (its demonstrations)" in line)
     assert "(n=3)" in teacher_row and "(n=6)" not in teacher_row
+
+
+def test_comparisons_need_three_runs_a_side_and_use_each_seeds_teacher(reference_collect):
+    runs = _runs({"naive": [0.1, 0.2, 0.3], "symvd": [0.5, 0.6, 0.7], "naive_equi": [0.9]})
+    table = reference_collect.comparisons_table(runs)
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in table.splitlines()[2:]}
+    assert "| 3 / 3 | 1.00 [1.00, 1.00] | +0.40 |" in rows["symvd > naive"]
+    # the teacher side is one value per seed (0.40, 0.41, 0.42), not one per run of every configuration
+    assert "| 3 / 3 | 1.00 [1.00, 1.00] | +0.19 |" in rows["symvd > teacher"]
+    assert "fewer than 3 runs a side" in rows["symvd > naive_equi"] and "-0.30" in rows["symvd > naive_equi"]
+    assert "orbit_planar > symvd" not in rows  # no orbit runs: no row

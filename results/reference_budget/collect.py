@@ -28,7 +28,13 @@ import pandas as pd  # noqa: E402
 from sb3_symvd.experiments import collect, get_preset, plan_runs  # noqa: E402
 from sb3_symvd.experiments.configs import CONFIGURATIONS  # noqa: E402
 from sb3_symvd.experiments.plotting import config_colors, task_order  # noqa: E402
-from sb3_symvd.experiments.stats import MIN_RUNS_FOR_IQM, aggregate, mean_se_text, standard_error  # noqa: E402
+from sb3_symvd.experiments.stats import (  # noqa: E402
+    MIN_RUNS_FOR_IQM,
+    aggregate,
+    mean_se_text,
+    probability_of_improvement,
+    standard_error,
+)
 
 ROOT = Path("results/reference_budget")
 #: phase (its output folder) -> (folder of its runs, experiments, tasks, preset overrides)
@@ -40,6 +46,19 @@ PHASES = {
 }
 LAST_EVALS = 3  # the final reward: the mean of this many last evaluations
 TARGET_ALPHA = 1.05  # R_target = TARGET_ALPHA * teacher reward (SymVDSAC's default)
+#: (A, B, what "A above B" would say): the paper's claims, then the questions the controls and variants answer;
+#: "teacher" is each seed's teacher reward (its demonstrations)
+COMPARISONS = [
+    ("symvd", "naive", "SymVD above naive distillation (the paper's claim)"),
+    ("symvd", "teacher", "SymVD above its teacher (the paper's claim)"),
+    ("symvd", "naive_equi", "the mask above plain distillation, same equivariant student"),
+    ("symvd", "equi_sac", "distilling above not distilling, same student and demonstrations"),
+    ("naive_equi", "naive", "the equivariant student above the CNN, both distilling naively"),
+    ("orbit_planar", "symvd", "orbit distillation above the mask"),
+    ("symvd_success_demos", "symvd", "successful demonstrations only, against all of them"),
+    ("symvd_demo_bc", "symvd", "BC on the demonstration rows, against the mask there"),
+]
+MIN_RUNS_FOR_COMPARISON = 3  # P(A > B) from fewer runs a side is 0, 1/2 or 1 and says nothing
 MORE_SEEDS_MARGIN = 0.35  # configurations ending closer than this after 3 seeds get 5 (the protocol, fixed in advance)
 
 
@@ -150,6 +169,43 @@ def iqm_table(runs: pd.DataFrame) -> str:
     return "\n".join(lines) if len(lines) > 2 else ""
 
 
+def _scores(runs: pd.DataFrame, name: str, task: str, measure: str):
+    part = runs[runs.task == task]
+    if name == "teacher":  # one value per seed (its demonstrations), whatever the measure
+        return part.groupby("seed")["teacher"].mean().to_numpy()
+    return part[part.config == name][measure].dropna().to_numpy()
+
+
+def comparisons_table(runs: pd.DataFrame) -> str:
+    """Per comparison of :data:`COMPARISONS` with runs on both sides, per task and pooled over tasks: the
+    probability that a run of A ends above a run of B (final reward, mean of the last 3 evaluations) with its 95%
+    bootstrap interval, and the difference of the mean final rewards."""
+    lines = [
+        "| A above B | what it would say | task | runs A / B | P(A > B) [95% CI] | mean final A - B |",
+        "|---|---|---|---|---|---|",
+    ]
+    for a, b, meaning in COMPARISONS:
+        tasks = [
+            t
+            for t in task_order(runs["task"].unique())
+            if _scores(runs, a, t, "final").size and _scores(runs, b, t, "final").size
+        ]
+        groups = [[t] for t in tasks] + ([tasks] if len(tasks) > 1 else [])
+        for group in groups:
+            xs = [_scores(runs, a, t, "final") for t in group]
+            ys = [_scores(runs, b, t, "final") for t in group]
+            if min(a.size for a in xs + ys) >= MIN_RUNS_FOR_COMPARISON:
+                point, low, high = probability_of_improvement(xs, ys)
+                probability = f"{point:.2f} [{low:.2f}, {high:.2f}]"
+            else:
+                probability = f"– (fewer than {MIN_RUNS_FOR_COMPARISON} runs a side)"
+            difference = sum(x.mean() - y.mean() for x, y in zip(xs, ys)) / len(group)
+            where = group[0].replace("_", " ") if len(group) == 1 else "both (tasks averaged)"
+            counts = f"{sum(x.size for x in xs)} / {sum(y.size for y in ys)}"
+            lines.append(f"| {a} > {b} | {meaning} | {where} | {counts} | {probability} | {difference:+.2f} |")
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
 def per_seed_table(runs: pd.DataFrame) -> str:
     columns = [
         "task",
@@ -257,6 +313,16 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
     iqm = iqm_table(runs)
     if iqm:
         text += ["IQM over tasks and seeds (configurations with at least 4 runs):", "", iqm, ""]
+    comparisons = comparisons_table(runs)
+    if comparisons:
+        text += [
+            "Comparisons: P(A > B) is the chance that a run of A ends above a run of B (final reward; ties count one "
+            "half; 0.5 is no difference), with its 95% bootstrap interval over runs. With 3 runs a side that interval "
+            "is wide, and an interval of one point (every resample agrees) is not certainty.",
+            "",
+            comparisons,
+            "",
+        ]
     (out / "summary.md").write_text("\n".join(text))
     (out / "per_seed.md").write_text(per_seed_table(runs) + "\n")
     plot_curves(frame, runs, out / "curves.png", phase)

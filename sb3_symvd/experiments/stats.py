@@ -1,5 +1,6 @@
 """Small-sample statistics of learning curves: mean ± standard error over seeds, and the IQM with stratified
-bootstrap confidence intervals (Agarwal et al. 2021, "Deep RL at the edge of the statistical precipice").
+bootstrap confidence intervals, and the probability of improvement of one configuration over another (Agarwal et
+al. 2021, "Deep RL at the edge of the statistical precipice").
 
 The interquartile mean (IQM) sorts the ``n`` scores and averages the middle ones after dropping ``floor(n / 4)`` at
 each end (``scipy.stats.trim_mean(scores, 0.25)``, as ``rliable.metrics.aggregate_iqm``). Below
@@ -105,3 +106,47 @@ def aggregate(scores_per_task: Sequence[np.ndarray], n_resamples: int = 2000, co
     point, low, high = stratified_bootstrap_ci(scores_per_task, n_resamples=n_resamples, confidence=confidence)
     n_runs = sum(np.asarray(s).size for s in scores_per_task)
     return Aggregate(point, low, high, n_runs, confidence)
+
+
+def probability_of_improvement(
+    x_per_task: Sequence[np.ndarray],
+    y_per_task: Sequence[np.ndarray],
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """(point, lower, upper) of P(X > Y): per task, the chance that a run of X scores above a run of Y, ties counting
+    one half (the Mann-Whitney U statistic over ``n * m`` pairs), averaged over tasks, as
+    ``rliable.metrics.probability_of_improvement``. The interval resamples the runs of X and of Y independently
+    within each task (percentile interval). 0.5 is no difference; with 3 runs a side the interval is wide.
+
+    :param x_per_task: per task, a 1-D array of X's run scores; ``y_per_task`` the same tasks' scores of Y.
+    """
+    xs = [np.asarray(x, dtype=float).ravel() for x in x_per_task]
+    ys = [np.asarray(y, dtype=float).ravel() for y in y_per_task]
+    if not xs or len(xs) != len(ys) or any(a.size == 0 for a in xs + ys):
+        raise ValueError(
+            f"probability_of_improvement needs scores of both sides for the same tasks, got {len(xs)} and {len(ys)} "
+            "task(s), each with at least one score"
+        )
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+
+    def pairwise(x: np.ndarray, y: np.ndarray) -> np.ndarray:  # x: (..., n), y: (..., m) -> (...)
+        difference = x[..., :, None] - y[..., None, :]
+        return (np.sign(difference) * 0.5 + 0.5).mean(axis=(-2, -1))
+
+    point = float(np.mean([pairwise(x, y) for x, y in zip(xs, ys)]))
+    rng = np.random.default_rng(seed)
+    resampled = np.mean(
+        [
+            pairwise(
+                x[rng.integers(0, x.size, (n_resamples, x.size))], y[rng.integers(0, y.size, (n_resamples, y.size))]
+            )
+            for x, y in zip(xs, ys)
+        ],
+        axis=0,
+    )
+    alpha = (1.0 - confidence) / 2.0
+    low, high = np.quantile(resampled, [alpha, 1.0 - alpha])
+    return point, float(low), float(high)
