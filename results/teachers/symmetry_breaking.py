@@ -1,7 +1,7 @@
 """How symmetry-breaking each learned lightweight teacher is (``sb3_symvd.teachers.symmetry_breaking``): per action
 component, the share of the teacher's action that is not C4-equivariant, on the teacher's own states (``N_EPISODES``
 seeded episodes in the ``cpu_lightweight`` env). One task is the CLI's
-``python -m sb3_symvd.teachers symmetry-breaking --env <id> --env-kwargs '{"obs_size": 64, "max_episode_steps": 50}'
+``python -m sb3_symvd.teachers symmetry-breaking --env <id> --env-kwargs obs_size:64 max_episode_steps:50
 --teacher '{"kind": "policy", "path": "results/teachers/<task>/td3bc.zip"}' --seed 40000``.
 
     OMP_NUM_THREADS=1 python results/teachers/symmetry_breaking.py   # -> symmetry_breaking.json (~20 CPU s)
