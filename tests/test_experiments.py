@@ -17,6 +17,7 @@ from sb3_symvd.envs import TASK_TABLE, UNCALIBRATED_TEACHER
 from sb3_symvd.experiments import RESULT_COLUMNS, collect, get_preset, plan_runs, sweep
 from sb3_symvd.experiments.cli import main, parse_overrides
 from sb3_symvd.experiments.configs import TASKS
+from sb3_symvd.experiments.runs import build_model, make_env
 from sb3_symvd.experiments.plotting import (
     COLORS,
     aggregate_iqm,
@@ -72,6 +73,18 @@ def tiny_preset(**overrides):
         **overrides,
     }
     return get_preset("cpu").with_overrides(settings)
+
+
+def test_the_lambda_evaluations_follow_the_presets_schedule_in_env_steps(tmp_path):
+    """``Preset.eval_freq`` counts env steps; ``lambda_eval_freq`` counts callback calls (env steps per env)."""
+    preset = tiny_preset(n_envs=2, eval_freq=20)
+    (spec,) = plan_runs("distillation", [TOY], [0], preset, tmp_path, configs=["symvd"])
+    env = make_env(spec, preset.n_envs, seed=0)
+    try:
+        model = build_model(spec, env)
+    finally:
+        env.close()
+    assert model.lambda_eval_freq * preset.n_envs == preset.eval_freq
 
 
 def test_sweep_in_worker_processes_reports_retries_and_resumes(tmp_path):

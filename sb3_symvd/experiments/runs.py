@@ -179,7 +179,9 @@ def build_model(spec: RunSpec, env: VecEnv):
         teacher=spec.preset.teacher_for(spec.task),
         distill=configuration.distill,
         lambda_schedule=configuration.lambda_schedule,
-        lambda_eval_freq=preset.eval_freq,
+        # the preset counts env steps, the controller callback calls (env steps per env), as SB3's EvalCallback;
+        # used only with algo_kwargs lambda_update="eval" (the configurations update per episode window)
+        lambda_eval_freq=max(1, preset.eval_freq // preset.n_envs),
         policy_kwargs=dict(policy_kwargs),
         seed=spec.seed,
         tensorboard_log=str(spec.path / "tb"),
