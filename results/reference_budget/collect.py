@@ -145,10 +145,8 @@ def summary_table(runs: pd.DataFrame) -> str:
                 )
                 + " |"
             )
-        # one value per seed: the runs of a seed share its demonstrations, so counting runs would overstate n
-        teacher = part.groupby("seed")["teacher"].mean()
         lines.append(
-            f"| {task.replace('_', ' ')} | teacher (its demonstrations) | {mean_se_text(teacher.to_numpy())} |"
+            f"| {task.replace('_', ' ')} | teacher (its demonstrations) | {mean_se_text(_teacher_per_seed(part))} |"
             + " |" * 5
         )
     return "\n".join(lines)
@@ -169,11 +167,14 @@ def iqm_table(runs: pd.DataFrame) -> str:
     return "\n".join(lines) if len(lines) > 2 else ""
 
 
-def _scores(runs: pd.DataFrame, name: str, task: str, measure: str):
-    part = runs[runs.task == task]
-    if name == "teacher":  # one value per seed (its demonstrations), whatever the measure
-        return part.groupby("seed")["teacher"].mean().to_numpy()
-    return part[part.config == name][measure].dropna().to_numpy()
+def _teacher_per_seed(part: pd.DataFrame):
+    """One teacher reward per seed: the runs of a seed share its demonstrations, so one per run would overstate n."""
+    return part.groupby("seed")["teacher"].mean().to_numpy()
+
+
+def _final_scores(part: pd.DataFrame, name: str):
+    """The final rewards of configuration ``name`` in ``part`` (one task), or each seed's teacher for "teacher"."""
+    return _teacher_per_seed(part) if name == "teacher" else part[part.config == name]["final"].dropna().to_numpy()
 
 
 def comparisons_table(runs: pd.DataFrame) -> str:
@@ -185,16 +186,18 @@ def comparisons_table(runs: pd.DataFrame) -> str:
         "|---|---|---|---|---|---|",
     ]
     for a, b, meaning in COMPARISONS:
-        tasks = [
-            t
-            for t in task_order(runs["task"].unique())
-            if _scores(runs, a, t, "final").size and _scores(runs, b, t, "final").size
-        ]
+        scores = {}  # task -> (A's scores, B's scores), tasks with runs on both sides
+        for task in task_order(runs["task"].unique()):
+            part = runs[runs.task == task]
+            x, y = _final_scores(part, a), _final_scores(part, b)
+            if x.size and y.size:
+                scores[task] = (x, y)
+        tasks = list(scores)
         groups = [[t] for t in tasks] + ([tasks] if len(tasks) > 1 else [])
         for group in groups:
-            xs = [_scores(runs, a, t, "final") for t in group]
-            ys = [_scores(runs, b, t, "final") for t in group]
-            if min(a.size for a in xs + ys) >= MIN_RUNS_FOR_COMPARISON:
+            xs = [scores[t][0] for t in group]
+            ys = [scores[t][1] for t in group]
+            if min(side.size for side in xs + ys) >= MIN_RUNS_FOR_COMPARISON:
                 point, low, high = probability_of_improvement(xs, ys)
                 probability = f"{point:.2f} [{low:.2f}, {high:.2f}]"
             else:

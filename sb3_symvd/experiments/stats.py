@@ -67,15 +67,24 @@ def stratified_bootstrap_ci(
     strata = [np.asarray(s, dtype=float).ravel() for s in scores_per_task]
     if not strata or any(s.size == 0 for s in strata):
         raise ValueError("stratified_bootstrap_ci needs at least one score for every task")
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    _check_confidence(confidence)
     rng = np.random.default_rng(seed)
     point = statistic(np.concatenate(strata))
     resampled = np.concatenate([s[rng.integers(0, s.size, (n_resamples, s.size))] for s in strata], axis=1)
-    values = statistic(resampled, axis=1)
+    low, high = _percentile_interval(np.asarray(statistic(resampled, axis=1)), confidence)
+    return float(point), low, high
+
+
+def _check_confidence(confidence: float) -> None:
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+
+
+def _percentile_interval(values: np.ndarray, confidence: float) -> tuple[float, float]:
+    """The central ``confidence`` percentile interval of bootstrap ``values``."""
     alpha = (1.0 - confidence) / 2.0
     low, high = np.quantile(values, [alpha, 1.0 - alpha])
-    return float(point), float(low), float(high)
+    return float(low), float(high)
 
 
 @dataclass(frozen=True)
@@ -129,8 +138,7 @@ def probability_of_improvement(
             f"probability_of_improvement needs scores of both sides for the same tasks, got {len(xs)} and {len(ys)} "
             "task(s), each with at least one score"
         )
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    _check_confidence(confidence)
 
     def pairwise(x: np.ndarray, y: np.ndarray) -> np.ndarray:  # x: (..., n), y: (..., m) -> (...)
         difference = x[..., :, None] - y[..., None, :]
@@ -147,6 +155,4 @@ def probability_of_improvement(
         ],
         axis=0,
     )
-    alpha = (1.0 - confidence) / 2.0
-    low, high = np.quantile(resampled, [alpha, 1.0 - alpha])
-    return point, float(low), float(high)
+    return (point, *_percentile_interval(resampled, confidence))
