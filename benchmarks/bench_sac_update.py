@@ -36,6 +36,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.logger import Logger
 from torch.utils.flop_counter import FlopCounterMode
 
+from sb3_symvd.experiments.configs import cnn_policy_kwargs
 from sb3_symvd.symvd_sac.policies import CPU_PRESET_POLICY_KWARGS, EquiCnnExtractor, EquiCnnPolicy, encoder_spec
 
 BATCH = 64
@@ -181,6 +182,12 @@ def variant_factories(device: str = "cpu") -> dict[str, Callable[[], SAC]]:
         extra = dict(distill="none") if algo is not SAC else {}
         return lambda: make_model(algo, EquiCnnPolicy, side, device, policy_kwargs=policy_kwargs, **extra)
 
+    def plain(side: int, channels_last: bool = True) -> Callable[[], SAC]:
+        """The experiments' non-equivariant twin of the ``fast`` encoder (``cnn_policy_kwargs``)."""
+        kwargs = cnn_policy_kwargs(fast["n_hidden"], fast["encoder"])
+        kwargs["features_extractor_kwargs"] = {**kwargs["features_extractor_kwargs"], "channels_last": channels_last}
+        return lambda: make_model(SAC, "CnnPolicy", side, device, policy_kwargs=dict(kwargs, normalize_images=False))
+
     factories = {
         "sb3-cnn-128": lambda: make_model(SAC, "CnnPolicy", 128, device, policy_kwargs=dict(normalize_images=False)),
         "equi-n64-128": equi(128, **paper),
@@ -195,6 +202,8 @@ def variant_factories(device: str = "cpu") -> dict[str, Callable[[], SAC]]:
         "equi-cpu-64-nocl": equi(64, **cpu, channels_last=False),
         "equi-fast-64": equi(64, **fast),
         "equi-fast-128": equi(128, **fast),
+        "plain-fast-64": plain(64),
+        "plain-fast-64-nocl": plain(64, channels_last=False),
     }
     try:
         from sb3_symvd import SymVDSAC

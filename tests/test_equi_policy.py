@@ -172,6 +172,24 @@ def test_both_memory_formats_are_equivariant_and_agree(batch):
         assert th.allclose(policy.actor(obs, deterministic=True), contiguous.actor(obs, deterministic=True), **TOL)
 
 
+@pytest.mark.parametrize("batch", [1, 4], ids=["one-obs-contiguous", "batch-channels-last"])
+def test_plain_twin_runs_channels_last_on_batches_with_the_same_features(batch):
+    """The non-equivariant twin takes the same memory-format rule as the equivariant encoder: a batch of 4 64x64
+    observations reaches the first convolution channels-last, one observation contiguous; the features agree."""
+    space = DotImageEnv(64).observation_space
+    kwargs = dict(n_hidden=CPU_PRESET_POLICY_KWARGS["fast"]["n_hidden"], encoder="strided")
+    plain, contiguous = PlainCnnExtractor(space, **kwargs), PlainCnnExtractor(space, **kwargs, channels_last=False)
+    contiguous.load_state_dict(plain.state_dict())
+    seen: list[bool] = []
+    plain.cnn[0].register_forward_pre_hook(
+        lambda _, args: seen.append(args[0].is_contiguous(memory_format=th.channels_last))
+    )
+    obs = random_obs(batch, side=64)
+    with th.no_grad():
+        assert th.allclose(plain(obs), contiguous(obs), **TOL)
+    assert seen == [batch > 1]
+
+
 def test_paper_size_encoder_shape():
     """The reference stack at 128x128 and n=64: n/8, n/4, n/2, n, 2n, n, n regular fields, ending at 1x1."""
     space = spaces.Box(0, 1, (2, 128, 128), np.float32)

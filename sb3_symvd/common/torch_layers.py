@@ -47,10 +47,20 @@ def network_group(group: str | SymmetryGroup, layout: ActionLayout = BULLETARM_L
     return SymmetryGroup.from_name(name, layout)
 
 
-#: Batch pixels (``B * H * W``) from which :class:`EquiCnnExtractor` runs channels-last: below, oneDNN's contiguous
-#: kernels are faster on CPU (one 64x64 observation through the CPU preset: ~0.65 vs ~0.8 ms); one 128x128
-#: observation through the reference encoder (n = 64) and every training batch are faster channels-last.
+#: Batch pixels (``B * H * W``) from which :class:`EquiCnnExtractor` and :class:`PlainCnnExtractor` run
+#: channels-last: below, oneDNN's contiguous kernels are faster on CPU (one 64x64 observation through the CPU preset:
+#: ~0.65 vs ~0.8 ms); one 128x128 observation through the reference encoder (n = 64) and every training batch are
+#: faster channels-last.
 CHANNELS_LAST_MIN_PIXELS = 128 * 128
+
+
+def channels_last_if_large(observations: th.Tensor) -> th.Tensor:
+    """``observations`` ``(B, C, H, W)`` in channels-last memory when the batch has at least
+    :data:`CHANNELS_LAST_MIN_PIXELS` pixels (the same values; oneDNN then picks its faster NHWC kernels)."""
+    pixels = observations.shape[0] * observations.shape[-2] * observations.shape[-1]
+    if pixels >= CHANNELS_LAST_MIN_PIXELS:
+        return observations.contiguous(memory_format=th.channels_last)
+    return observations
 
 # One encoder layer: (out_fields, kernel, stride, padding, max_pool_after)
 LayerSpec = tuple[int, int, int, int, bool]
@@ -194,9 +204,8 @@ class EquiCnnExtractor(BaseFeaturesExtractor):
         self.cnn = nn.Sequential(*_conv_stack(convs, spec))
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        pixels = observations.shape[0] * observations.shape[-2] * observations.shape[-1]
-        if self.channels_last and pixels >= CHANNELS_LAST_MIN_PIXELS:
-            observations = observations.contiguous(memory_format=th.channels_last)
+        if self.channels_last:
+            observations = channels_last_if_large(observations)
         return self.cnn(observations).flatten(1)
 
 
@@ -210,6 +219,9 @@ class PlainCnnExtractor(BaseFeaturesExtractor):
 
     :param n_hidden: fields of the matching equivariant encoder (default 64).
     :param encoder: ``"reference"`` (stride 1 + max-pool) or ``"strided"``.
+    :param channels_last: as for :class:`EquiCnnExtractor`, so that the twins also compare like for like in CPU
+        time (one forward and backward pass of a batch of 64 through the strided n = 32 twin: ~69 ms contiguous, ~49
+        ms channels-last on one thread, ``benchmarks/bench_sac_update.py --only plain-fast-64 plain-fast-64-nocl``).
     :param features_dim: SB3's name for the output size; sets ``n_hidden = features_dim / 4``.
     """
 
@@ -219,14 +231,18 @@ class PlainCnnExtractor(BaseFeaturesExtractor):
         n_hidden: int | None = None,
         encoder: str = "reference",
         features_dim: int | None = None,
+        channels_last: bool = True,
     ):
         channels, spec = _checked_spec(observation_space, encoder, n_hidden, features_dim, C4.order)
         super().__init__(observation_space, features_dim=C4.order * spec[-1][0])
+        self.channels_last = channels_last
         widths = [channels] + [C4.order * layer[0] for layer in spec]
         convs = [nn.Conv2d(w_in, w_out, *layer[1:4]) for w_in, w_out, layer in zip(widths, widths[1:], spec)]
         self.cnn = nn.Sequential(*_conv_stack(convs, spec), nn.Flatten())
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
+        if self.channels_last:
+            observations = channels_last_if_large(observations)
         return self.cnn(observations)
 
 
