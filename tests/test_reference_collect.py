@@ -63,3 +63,59 @@ def test_comparisons_need_three_runs_a_side_and_use_each_seeds_teacher(reference
     assert "| 3 / 3 | 1.00 [1.00, 1.00] | +0.19 |" in rows["symvd > teacher"]
     assert "fewer than 3 runs a side" in rows["symvd > naive_equi"] and "-0.30" in rows["symvd > naive_equi"]
     assert "orbit_planar > symvd" not in rows  # no orbit runs: no row
+
+
+def _two_tasks(finals: dict[str, list[float]], other: dict[str, list[float]] | None = None) -> pd.DataFrame:
+    return pd.concat([_runs(finals), _runs(other or finals, task="object_picking")], ignore_index=True)
+
+
+CORE_LOW = {"naive": [0.1, 0.2, 0.3], "naive_equi": [0.2, 0.3, 0.4], "symvd": [0.15, 0.25, 0.35]}
+
+
+def test_no_decision_before_every_core_configuration_has_three_runs_on_every_task(reference_collect):
+    finals = {**CORE_LOW, "orbit_planar": [0.3, 0.4, 0.5], "equi_sac": [0.8, 0.9, 1.0]}
+    assert reference_collect.decision(_two_tasks(finals, {**finals, "equi_sac": [0.8, 0.9]})) == []
+    assert reference_collect.decision(_runs(finals)[lambda r: r.config != "symvd"]) == []
+
+
+def test_a_control_far_ahead_changes_no_default_and_says_not_to_distil(reference_collect):
+    lines = reference_collect.decision(
+        _two_tasks({**CORE_LOW, "orbit_planar": [0.3, 0.4, 0.5], "equi_sac": [0.8, 0.9, 1.0]})
+    )
+    assert lines[0] == "No other configuration is ahead of: equi_sac."
+    assert lines[1].startswith('The default stays distill="symmetric"')
+    assert lines[2].startswith("The control (equi_sac) is ahead of every distilling configuration")
+
+
+def test_the_default_changes_only_to_a_mode_ahead_of_every_distilling_configuration(reference_collect):
+    finals = {**CORE_LOW, "orbit_planar": [0.7, 0.8, 0.9], "equi_sac": [0.5, 0.6, 0.7]}
+    lines = reference_collect.decision(_two_tasks(finals))
+    assert (
+        lines[1] == 'The default changes: distill="orbit_planar" (orbit_planar is ahead of every other distilling one).'
+    )
+    assert lines[2] == "The control (equi_sac) is not ahead of every distilling configuration."
+    # ahead of symvd but level with naive_equi: no change
+    level = {**finals, "naive_equi": [0.7, 0.8, 0.9]}
+    assert reference_collect.decision(_two_tasks(level))[1].startswith('The default stays distill="symmetric"')
+
+
+def test_ahead_needs_every_task_on_its_side(reference_collect):
+    """Far ahead on one task and a little behind on the other: the tasks' average may favour A, the rule does not."""
+    runs = _two_tasks(
+        {"a": [0.9, 0.95, 1.0, 0.9, 0.95], "b": [0.0, 0.05, 0.1, 0.0, 0.05]},
+        {"a": [0.3, 0.4, 0.5, 0.6, 0.7], "b": [0.35, 0.45, 0.55, 0.65, 0.75]},
+    )
+    point, low, _ = reference_collect.probability_of_improvement(
+        [
+            runs[(runs.task == t) & (runs.config == "a")]["final"].to_numpy()
+            for t in ("block_pulling", "object_picking")
+        ],
+        [
+            runs[(runs.task == t) & (runs.config == "b")]["final"].to_numpy()
+            for t in ("block_pulling", "object_picking")
+        ],
+    )
+    assert point > 0.5 and low > 0.5  # the pooled interval alone would call A ahead
+    assert reference_collect.ahead(runs, "a", "b") is False
+    assert reference_collect.ahead(runs[runs.task == "block_pulling"], "a", "b") is True
+    assert reference_collect.ahead(runs[runs.config != "b"], "a", "b") is None

@@ -60,6 +60,12 @@ COMPARISONS = [
 ]
 MIN_RUNS_FOR_COMPARISON = 3  # P(A > B) from fewer runs a side is 0, 1/2 or 1 and says nothing
 MORE_SEEDS_MARGIN = 0.35  # configurations ending closer than this after 3 seeds get 5 (the protocol, fixed in advance)
+#: The decision of what a user should use (issue item 6), fixed when only seed 0 had finished: the five core
+#: configurations of phase 1, the distilling ones among them with the ``distill`` mode each would make the default of
+#: the equivariant student, and the labelled variants with the option each would recommend beside SymVD.
+CORE_CONFIGS = ("naive", "naive_equi", "symvd", "orbit_planar", "equi_sac")
+DEFAULT_CANDIDATES = {"naive_equi": "naive", "orbit_planar": "orbit_planar"}  # symvd is "symmetric", the default
+VARIANT_OPTIONS = {"symvd_success_demos": 'demo_filter="success"', "symvd_demo_bc": "demo_bc=True"}
 
 
 def first_reaching(run: pd.DataFrame, threshold: float, column: str) -> float:
@@ -209,6 +215,73 @@ def comparisons_table(runs: pd.DataFrame) -> str:
     return "\n".join(lines) if len(lines) > 2 else ""
 
 
+def _enough_runs(runs: pd.DataFrame, config: str) -> bool:
+    """Whether ``config`` has at least :data:`MIN_RUNS_FOR_COMPARISON` runs on every task of ``runs``."""
+    counts = runs[runs.config == config].groupby("task").size()
+    return all(counts.get(task, 0) >= MIN_RUNS_FOR_COMPARISON for task in runs["task"].unique())
+
+
+def ahead(runs: pd.DataFrame, a: str, b: str) -> bool | None:
+    """Whether configuration ``a`` is ahead of ``b``: the 95% interval of P(A > B), tasks averaged, lies above 0.5
+    and P(A > B) is at least 0.5 on every task. ``None`` (undecided) unless both have at least
+    :data:`MIN_RUNS_FOR_COMPARISON` runs on every task of ``runs``."""
+    xs, ys = [], []
+    for task in task_order(runs["task"].unique()):
+        part = runs[runs.task == task]
+        x, y = _final_scores(part, a), _final_scores(part, b)
+        if min(x.size, y.size) < MIN_RUNS_FOR_COMPARISON:
+            return None
+        xs.append(x)
+        ys.append(y)
+    _, low, _ = probability_of_improvement(xs, ys)
+    return bool(low > 0.5) and all(probability_of_improvement([x], [y])[0] >= 0.5 for x, y in zip(xs, ys))
+
+
+def decision(runs: pd.DataFrame) -> list[str]:
+    """The reading of the rule fixed in advance (:data:`CORE_CONFIGS`, :func:`ahead`), one sentence per line:
+    the configurations no other is ahead of; whether ``distill``'s default (``"symmetric"``) changes, which it does
+    only to the mode of an equivariant distilling configuration ahead of ``symvd`` and of every other distilling one;
+    whether the control is ahead of every distilling configuration (then the docs advise against distilling such
+    teachers at this budget, and no default changes: a ``SymVDSAC`` that does not distil is SAC); and each variant
+    ahead of ``symvd`` (then the docs recommend its option beside SymVD; the paper's protocol stays the default).
+    Empty until every core configuration has enough runs on every task."""
+    if not all(_enough_runs(runs, config) for config in CORE_CONFIGS):
+        return []
+    leaders = [c for c in CORE_CONFIGS if not any(ahead(runs, other, c) for other in CORE_CONFIGS if other != c)]
+    lines = [f"No other configuration is ahead of: {', '.join(leaders)}."]
+    distilling = [c for c in CORE_CONFIGS if CONFIGURATIONS[c].distill != "none"]
+    new_default = [
+        c
+        for c in DEFAULT_CANDIDATES
+        if ahead(runs, c, "symvd") and all(ahead(runs, c, other) for other in distilling if other not in (c, "symvd"))
+    ]
+    if new_default:
+        mode = DEFAULT_CANDIDATES[new_default[0]]
+        lines.append(
+            f'The default changes: distill="{mode}" ({new_default[0]} is ahead of every other distilling one).'
+        )
+    else:
+        lines.append(
+            'The default stays distill="symmetric": no equivariant distilling configuration is ahead of '
+            "symvd and of every other distilling one."
+        )
+    if all(ahead(runs, "equi_sac", c) for c in distilling):
+        lines.append(
+            "The control (equi_sac) is ahead of every distilling configuration: the docs advise using such "
+            'teachers\' demonstrations without distillation (distill="none") at this budget.'
+        )
+    else:
+        lines.append("The control (equi_sac) is not ahead of every distilling configuration.")
+    for variant, option in VARIANT_OPTIONS.items():
+        if _enough_runs(runs, variant):
+            verdict = ahead(runs, variant, "symvd")
+            lines.append(
+                f"{variant} is {'' if verdict else 'not '}ahead of symvd"
+                + (f": the docs recommend {option} beside SymVD." if verdict else ".")
+            )
+    return lines
+
+
 def per_seed_table(runs: pd.DataFrame) -> str:
     columns = [
         "task",
@@ -324,6 +397,15 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
             "is wide, and an interval of one point (every resample agrees) is not certainty.",
             "",
             comparisons,
+            "",
+        ]
+    reading = decision(runs)
+    if reading:
+        text += [
+            "Decision (the rule fixed before the seeds it decides, collect.py `decision`): A is ahead of B when the "
+            "95% interval of P(A > B), tasks averaged, lies above 0.5 and P(A > B) >= 0.5 on each task.",
+            "",
+            *[f"- {line}" for line in reading],
             "",
         ]
     (out / "summary.md").write_text("\n".join(text))
