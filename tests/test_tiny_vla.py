@@ -2,6 +2,7 @@
 (export -> train-vla -> serve in its own process -> SymVDSAC distils over HTTP -> evaluate)."""
 
 import contextlib
+import dataclasses
 import io
 import json
 import socket
@@ -65,8 +66,15 @@ def test_save_load_predicts_the_same_and_bad_inputs(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ the runner
-def test_runner_refuses_orbit_modes_with_a_vla_teacher(tmp_path):
-    preset = get_preset("cpu_vla")
+def test_the_reference_vla_preset_is_the_reference_budget_with_the_vla_teachers():
+    reference, vla = get_preset("reference"), get_preset("reference_vla")
+    assert vla.teachers == get_preset("cpu_vla").teachers
+    assert dataclasses.replace(vla, teachers=reference.teachers) == reference
+
+
+@pytest.mark.parametrize("preset_name", ["cpu_vla", "reference_vla"])
+def test_runner_refuses_orbit_modes_with_a_vla_teacher(tmp_path, preset_name):
+    preset = get_preset(preset_name)
     specs = plan_runs("vla_baseline", ["block_pulling"], [0], preset, tmp_path)
     assert sorted(s.config for s in specs) == ["naive", "naive_equi", "sac", "symvd"]
     assert specs[0].preset.teacher_for("block_pulling")["kind"] == "vla_http"
@@ -132,14 +140,15 @@ def served(trained):
 
 
 def test_http_and_in_process_give_the_same_labels(trained, served):
-    env = make_seeded_vec_env("symvd/BlockReaching-v0", n_envs=1, seed=5, env_kwargs=ENV_KWARGS)
+    """Two envs, as the reference budget's vector env queries the teacher once per env and step."""
+    env = make_seeded_vec_env("symvd/BlockReaching-v0", n_envs=2, seed=5, env_kwargs=ENV_KWARGS)
     local, remote = VLATeacher(TinyVLA.load(trained[0])), VLATeacher(VLAClient(served))
     obs = env.reset()
     for _ in range(4):
         labels = local.act(env, obs)
         np.testing.assert_array_equal(remote.act(env, obs), labels)
         obs, *_ = env.step(labels)
-    assert remote.n_queries == local.n_queries == 4
+    assert remote.n_queries == local.n_queries == 8
 
 
 def test_symvd_distils_the_served_tiny_vla_and_evaluates(served):

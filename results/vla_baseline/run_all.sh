@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # The paper's baseline experiment (Fig. results2) with a VLA-style teacher: experiment `vla_baseline` (sac, naive,
-# symvd, naive_equi) on block pulling and drawer opening, 3 seeds, preset cpu_vla. Each task's TinyVLA
+# symvd, naive_equi) on block pulling and drawer opening, 3 seeds, preset $PRESET (default reference_vla: the
+# reference budget of results/reference_budget, 10,000 updates from 5 envs; cpu_vla: the seven-task budgets), its
+# runs, CSV, figures and tables in results/vla_baseline/$PRESET/. Each task's TinyVLA
 # (results/vla_baseline/teacher/<task>/tiny_vla.pt, from `train-vla`, see README.md here) is served over /act on
 # localhost in its own process, on its port of configs.VLA_TEACHER_PORTS, and every student queries it through
 # VLATeacher over HTTP. Resumable (finished runs are skipped); after each task the CSV, figures and tables and the
@@ -12,7 +14,8 @@ cd "$(git rev-parse --show-toplevel)"
 TASKS=${TASKS:-block_pulling drawer_opening}
 WORKERS=${WORKERS:-1}
 SEEDS=${SEEDS:-3}
-OUT=results/vla_baseline
+PRESET=${PRESET:-reference_vla}
+OUT=results/vla_baseline/$PRESET
 servers=()
 stop_servers() { for pid in "${servers[@]}"; do kill "$pid" 2>/dev/null; wait "$pid" 2>/dev/null; done; }
 trap stop_servers EXIT
@@ -33,7 +36,7 @@ for _ in range(120):  # the server imports torch first
 sys.exit('the TinyVLA server of $task did not open port $port')" || exit 2
 done
 run() {  # tasks, then the extra arguments
-  OMP_NUM_THREADS=1 python -m sb3_symvd.experiments run --experiment vla_baseline --preset cpu_vla --tasks $1 \
+  OMP_NUM_THREADS=1 python -m sb3_symvd.experiments run --experiment vla_baseline --preset "$PRESET" --tasks $1 \
     --seeds "$SEEDS" --workers "$WORKERS" --display plain --out "$OUT" "${@:2}" || exit $?
 }
 commit() {  # the CSV, figures and tables written so far, and the finished runs' markers

@@ -371,14 +371,23 @@ VLA_TEACHERS_DIR = "results/vla_baseline/teacher"
 VLA_TEACHER_PORTS: dict[str, int] = {"block_pulling": 8761, "drawer_opening": 8762}
 
 
+def _vla_teachers() -> dict[str, dict[str, Any]]:
+    """Each task's TinyVLA teacher over HTTP: ``vla_http`` on the port of :data:`VLA_TEACHER_PORTS`."""
+    return {task: {"kind": "vla_http", "url": f"http://127.0.0.1:{port}"} for task, port in VLA_TEACHER_PORTS.items()}
+
+
 def _cpu_vla_preset() -> Preset:
-    """The VLA baseline: the CPU preset with each task's TinyVLA teacher over HTTP (``vla_http`` on the port of
-    :data:`VLA_TEACHER_PORTS`; no fallback teacher), 100 demonstration episodes, the seven-task budgets."""
-    teachers = {
-        task: {"kind": "vla_http", "url": f"http://127.0.0.1:{port}"} for task, port in VLA_TEACHER_PORTS.items()
-    }
+    """The VLA baseline: the CPU preset with each task's TinyVLA teacher over HTTP (:func:`_vla_teachers`; no
+    fallback teacher), 100 demonstration episodes, the seven-task budgets."""
     budgets = {task: SEVEN_TASK_TIMESTEPS[task] for task in VLA_TEACHER_PORTS}
-    return _cpu_with_task_teachers(teachers, 3000, task_timesteps=budgets)
+    return _cpu_with_task_teachers(_vla_teachers(), 3000, task_timesteps=budgets)
+
+
+def _reference_vla_preset() -> Preset:
+    """The VLA baseline at the reference budget: the ``reference`` preset (5 envs, 10,000 updates, an evaluation
+    every 500, a final one over 100 episodes, 100 demonstration episodes, checkpoints) with each task's TinyVLA
+    teacher over HTTP (:func:`_vla_teachers`) instead of the learned teachers."""
+    return dataclasses.replace(_reference_preset(), teachers=_vla_teachers())
 
 
 PRESETS = {
@@ -390,6 +399,7 @@ PRESETS = {
     "cpu_orientation_bias": functools.partial(_teacher_bias_preset, "orientation"),
     "reference": _reference_preset,
     "cpu_vla": _cpu_vla_preset,
+    "reference_vla": _reference_vla_preset,
 }
 
 
