@@ -321,12 +321,17 @@ def plot_curves(frame: pd.DataFrame, runs: pd.DataFrame, path: Path, title: str)
         part = frame[frame.task == task]
         for config in _ordered_configs(part["config"]):
             curve = part[part.config == config].groupby("updates")["eval_reward"]
-            mean, se, n = curve.mean(), curve.agg(standard_error), curve.count()
-            ax.plot(mean.index, mean, color=colors[config], label=f"{config} (n={int(n.max())})")
+            mean, se = curve.mean(), curve.agg(standard_error)
+            ax.plot(mean.index, mean, color=colors[config], label=config)
             ax.fill_between(mean.index, mean - se, mean + se, color=colors[config], alpha=0.2, linewidth=0)
         teacher = runs[runs.task == task]["teacher"].mean()
         ax.axhline(teacher, color="black", linestyle="--", linewidth=1, label="teacher")
-        ax.set(title=task.replace("_", " "), xlabel="gradient updates", ylim=(-0.05, 1.05))
+        # seeds per configuration on this task: the legend is shared, so the count goes in the panel's title
+        seeds = runs[runs.task == task].groupby("config")["seed"].nunique()
+        count = f"{seeds.min()}" if seeds.min() == seeds.max() else f"{seeds.min()}-{seeds.max()}"
+        noun = "seed" if seeds.max() == 1 else "seeds"
+        ax.set(title=f"{task.replace('_', ' ')} ({count} {noun} a configuration)", xlabel="gradient updates")
+        ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("evaluation reward (20 episodes)")
     axes[0][-1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
