@@ -183,6 +183,17 @@ def _final_scores(part: pd.DataFrame, name: str):
     return _teacher_per_seed(part) if name == "teacher" else part[part.config == name]["final"].dropna().to_numpy()
 
 
+def _paired_scores(runs: pd.DataFrame, a: str, b: str) -> dict[str, tuple]:
+    """Task -> (A's final rewards, B's), in task order, for the tasks with runs of both."""
+    scores = {}
+    for task in task_order(runs["task"].unique()):
+        part = runs[runs.task == task]
+        x, y = _final_scores(part, a), _final_scores(part, b)
+        if x.size and y.size:
+            scores[task] = (x, y)
+    return scores
+
+
 def comparisons_table(runs: pd.DataFrame) -> str:
     """Per comparison of :data:`COMPARISONS` with runs on both sides, per task and pooled over tasks: the
     probability that a run of A ends above a run of B (final reward, mean of the last 3 evaluations) with its 95%
@@ -192,12 +203,7 @@ def comparisons_table(runs: pd.DataFrame) -> str:
         "|---|---|---|---|---|---|",
     ]
     for a, b, meaning in COMPARISONS:
-        scores = {}  # task -> (A's scores, B's scores), tasks with runs on both sides
-        for task in task_order(runs["task"].unique()):
-            part = runs[runs.task == task]
-            x, y = _final_scores(part, a), _final_scores(part, b)
-            if x.size and y.size:
-                scores[task] = (x, y)
+        scores = _paired_scores(runs, a, b)
         tasks = list(scores)
         groups = [[t] for t in tasks] + ([tasks] if len(tasks) > 1 else [])
         for group in groups:
@@ -225,14 +231,11 @@ def ahead(runs: pd.DataFrame, a: str, b: str) -> bool | None:
     """Whether configuration ``a`` is ahead of ``b``: the 95% interval of P(A > B), tasks averaged, lies above 0.5
     and P(A > B) is at least 0.5 on every task. ``None`` (undecided) unless both have at least
     :data:`MIN_RUNS_FOR_COMPARISON` runs on every task of ``runs``."""
-    xs, ys = [], []
-    for task in task_order(runs["task"].unique()):
-        part = runs[runs.task == task]
-        x, y = _final_scores(part, a), _final_scores(part, b)
-        if min(x.size, y.size) < MIN_RUNS_FOR_COMPARISON:
-            return None
-        xs.append(x)
-        ys.append(y)
+    scores = _paired_scores(runs, a, b)
+    sizes = [side.size for pair in scores.values() for side in pair]
+    if len(scores) < runs["task"].nunique() or min(sizes) < MIN_RUNS_FOR_COMPARISON:
+        return None
+    xs, ys = [x for x, _ in scores.values()], [y for _, y in scores.values()]
     _, low, _ = probability_of_improvement(xs, ys)
     return bool(low > 0.5) and all(probability_of_improvement([x], [y])[0] >= 0.5 for x, y in zip(xs, ys))
 
@@ -247,14 +250,11 @@ def decision(runs: pd.DataFrame) -> list[str]:
     Empty until every core configuration has enough runs on every task."""
     if not all(_enough_runs(runs, config) for config in CORE_CONFIGS):
         return []
-    leaders = [c for c in CORE_CONFIGS if not any(ahead(runs, other, c) for other in CORE_CONFIGS if other != c)]
+    is_ahead = {(a, b): ahead(runs, a, b) for a in CORE_CONFIGS for b in CORE_CONFIGS if a != b}  # each pair once
+    leaders = [c for c in CORE_CONFIGS if not any(is_ahead[other, c] for other in CORE_CONFIGS if other != c)]
     lines = [f"No other configuration is ahead of: {', '.join(leaders)}."]
     distilling = [c for c in CORE_CONFIGS if CONFIGURATIONS[c].distill != "none"]
-    new_default = [
-        c
-        for c in DEFAULT_CANDIDATES
-        if ahead(runs, c, "symvd") and all(ahead(runs, c, other) for other in distilling if other not in (c, "symvd"))
-    ]
+    new_default = [c for c in DEFAULT_CANDIDATES if all(is_ahead[c, other] for other in distilling if other != c)]
     if new_default:
         mode = DEFAULT_CANDIDATES[new_default[0]]
         lines.append(
@@ -265,7 +265,7 @@ def decision(runs: pd.DataFrame) -> list[str]:
             'The default stays distill="symmetric": no equivariant distilling configuration is ahead of '
             "symvd and of every other distilling one."
         )
-    if all(ahead(runs, "equi_sac", c) for c in distilling):
+    if all(is_ahead["equi_sac", c] for c in distilling):
         lines.append(
             "The control (equi_sac) is ahead of every distilling configuration: the docs advise using such "
             'teachers\' demonstrations without distillation (distill="none") at this budget.'
@@ -330,8 +330,8 @@ def plot_curves(frame: pd.DataFrame, runs: pd.DataFrame, path: Path, title: str)
         seeds = runs[runs.task == task].groupby("config")["seed"].nunique()
         count = f"{seeds.min()}" if seeds.min() == seeds.max() else f"{seeds.min()}-{seeds.max()}"
         noun = "seed" if seeds.max() == 1 else "seeds"
-        ax.set(title=f"{task.replace('_', ' ')} ({count} {noun} a configuration)", xlabel="gradient updates")
-        ax.set_ylim(-0.05, 1.05)
+        panel = f"{task.replace('_', ' ')} ({count} {noun} a configuration)"
+        ax.set(title=panel, xlabel="gradient updates", ylim=(-0.05, 1.05))
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("evaluation reward (20 episodes)")
     axes[0][-1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
