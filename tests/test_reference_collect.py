@@ -1,5 +1,6 @@
-"""The reference-budget collector's protocol decisions (results/reference_budget/collect.py), on made-up per-run
-rows: which configurations get seeds 3-4, and the teacher row counting seeds rather than runs."""
+"""The reference-budget collector (results/reference_budget/collect.py): its protocol decisions on made-up per-run
+rows (which configurations get seeds 3-4, the teacher row counting seeds rather than runs, the decision rule), and
+the committed phase-1 results against the docs that report them."""
 
 import importlib.util
 from pathlib import Path
@@ -119,3 +120,28 @@ def test_ahead_needs_every_task_on_its_side(reference_collect):
     assert reference_collect.ahead(runs, "a", "b") is False
     assert reference_collect.ahead(runs[runs.task == "block_pulling"], "a", "b") is True
     assert reference_collect.ahead(runs[runs.config != "b"], "a", "b") is None
+
+
+REPO = SCRIPT.parents[2]
+
+
+def test_the_docs_show_the_committed_phase_1_runs(reference_collect, monkeypatch):
+    """per_run.csv is what the committed run folders give, and the docs page shows its tables and its run count:
+    merging finished runs without running collect.py and updating the page fails here."""
+    monkeypatch.chdir(REPO)
+    frames, specs = reference_collect.load_phase("phase1", 5)
+    runs = reference_collect.per_run(pd.concat(frames.values(), ignore_index=True), specs)
+    committed = pd.read_csv(REPO / "results/reference_budget/phase1/per_run.csv")
+    key = ["task", "config", "seed"]
+    pd.testing.assert_frame_equal(
+        runs.sort_values(key).reset_index(drop=True),
+        committed[runs.columns].sort_values(key).reset_index(drop=True),
+        check_dtype=False,
+    )
+    page = (REPO / "docs/results/reference_budget.md").read_text()
+    for task in runs["task"].unique():
+        assert reference_collect.task_table(runs, task) in page, f"the docs page's {task} table is out of date"
+    core = runs[runs.config.isin(reference_collect.CORE_CONFIGS)]
+    assert f"Finished so far: {len(core)} of the 30 runs" in page
+    assert f"with {len(core)} of its 30 runs in" in (REPO / "README.md").read_text()
+    assert f"({len(core)} of its 30 runs so far" in (REPO / "docs/modules/symvd_sac.md").read_text()

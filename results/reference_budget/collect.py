@@ -312,6 +312,75 @@ def per_seed_table(runs: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def _seed_values(values: pd.Series, fmt: str, sep: str) -> str:
+    """Each seed's value (in seed order), ``"–"`` where it is missing."""
+    return sep.join("–" if math.isnan(v) else fmt.format(v) for v in values)
+
+
+def _mean_se(values: pd.Series) -> str:
+    """``"0.38 ± 0.03"``: mean ± standard error over the seeds; one seed alone has no spread to show: ``"0.40"``."""
+    values = values.dropna()
+    if len(values) == 1:
+        return f"{values.iloc[0]:.2f}"
+    return f"{values.mean():.2f} ± {standard_error(values.to_numpy()):.2f}"
+
+
+def _with_seeds(values: pd.Series) -> str:
+    """``"0.38 ± 0.03 (0.42, 0.35)"``: :func:`_mean_se`, then each seed's value (``"0.40"`` for one seed)."""
+    values = values.dropna()
+    return _mean_se(values) + (f" ({_seed_values(values, '{:.2f}', ', ')})" if len(values) > 1 else "")
+
+
+def task_table(runs: pd.DataFrame, task: str) -> str:
+    """The docs page's table of one task: per configuration, the final rewards with each seed's value, the mean over
+    evaluations, each seed's first evaluation at or above its teacher, each seed's lambda at the end and the CPU
+    minutes per run; then the teacher, one value per seed."""
+    header = [
+        "configuration",
+        "final (last 3 evaluations)",
+        "final (100 episodes)",
+        "mean over evaluations",
+        "first evaluation at or above the teacher",
+        "lambda at the end",
+        "CPU min per run",
+    ]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    part = runs[runs.task == task]
+    for config in _ordered_configs(part["config"]):
+        cell = part[part.config == config].sort_values("seed")
+        control = " (control)" if CONFIGURATIONS[config].distill == "none" else ""
+        lambdas = "–" if cell["lambda_final"].isna().all() else _seed_values(cell["lambda_final"], "{:.2f}", ", ")
+        cells = [
+            f"`{config}`{control}",
+            _with_seeds(cell["final"]),
+            _with_seeds(cell["final_100"]),
+            _mean_se(cell["mean_over_evals"]),
+            _seed_values(cell["updates_to_teacher"], "{:,.0f}", " / ") + " updates",
+            lambdas,
+            f"{cell['cpu_s'].mean() / 60:.1f}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    teacher = part.groupby("seed")["teacher"].mean()
+    lines.append(f"| teacher (its demonstrations) | {_with_seeds(teacher)} |" + " |" * (len(header) - 2))
+    return "\n".join(lines)
+
+
+def task_tables(runs: pd.DataFrame) -> str:
+    """Every task's :func:`task_table` under a heading that says which seeds it holds."""
+    text = []
+    for task in task_order(runs["task"].unique()):
+        part = runs[runs.task == task]
+        seeds = {config: tuple(sorted(part[part.config == config]["seed"])) for config in _ordered_configs(part.config)}
+        held = []  # "seeds 0 and 1 of every configuration", or per group of configurations with the same seeds
+        for group in dict.fromkeys(seeds.values()):
+            names = [config for config, held_seeds in seeds.items() if held_seeds == group]
+            which = "every configuration" if len(names) == len(seeds) else ", ".join(f"`{n}`" for n in names)
+            numbers = ", ".join(map(str, group[:-1])) + (" and " if len(group) > 1 else "") + str(group[-1])
+            held.append(f"seed{'s' if len(group) > 1 else ''} {numbers} of {which}")
+        text += [f"{task.replace('_', ' ').capitalize()}, {'; '.join(held)}:", "", task_table(runs, task), ""]
+    return "\n".join(text)
+
+
 def plot_curves(frame: pd.DataFrame, runs: pd.DataFrame, path: Path, title: str) -> None:
     """Reward against updates per task (mean ± s.e. over seeds, teacher dashed)."""
     tasks = task_order(frame["task"].unique())
@@ -371,23 +440,32 @@ def plot_lambdas(frame: pd.DataFrame, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
+def load_phase(phase: str, seeds: int) -> tuple[dict[str, pd.DataFrame], list]:
+    """Experiment -> the tidy frame of its finished runs (experiments with none left out), and their run specs, read
+    from the committed run folders of ``phase`` (seeds 0 to ``seeds - 1``)."""
     runs_folder, experiments, tasks, overrides = PHASES[phase]
     preset = get_preset("reference").with_overrides(overrides)
-    out = ROOT / phase
-    out.mkdir(exist_ok=True)
-    specs, frames = [], []
-    for experiment in experiments:  # one tidy CSV per experiment, as the sweep writes it
+    specs, frames = [], {}
+    for experiment in experiments:
         experiment_specs = plan_runs(experiment, tasks, list(range(seeds)), preset, ROOT / runs_folder)
         frame = collect(experiment_specs)
         if not frame.empty:
-            frame.to_csv(out / f"{experiment}.csv", index=False)
+            frames[experiment] = frame
             specs += experiment_specs
-            frames.append(frame)
+    return frames, specs
+
+
+def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
+    experiments = PHASES[phase][1]
+    frames, specs = load_phase(phase, seeds)
     if not frames:
         print(f"{phase}: no finished run yet")
         return None
-    frame = pd.concat(frames, ignore_index=True)
+    out = ROOT / phase
+    out.mkdir(exist_ok=True)
+    for experiment, experiment_frame in frames.items():  # one tidy CSV per experiment, as the sweep writes it
+        experiment_frame.to_csv(out / f"{experiment}.csv", index=False)
+    frame = pd.concat(frames.values(), ignore_index=True)
     runs = per_run(frame, specs)
     runs.to_csv(out / "per_run.csv", index=False)
     text = [f"# {phase}: {', '.join(experiments)} ({len(runs)} finished runs)", "", summary_table(runs), ""]
@@ -415,9 +493,10 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
         ]
     (out / "summary.md").write_text("\n".join(text))
     (out / "per_seed.md").write_text(per_seed_table(runs) + "\n")
+    (out / "per_task.md").write_text(task_tables(runs))
     plot_curves(frame, runs, out / "curves.png", phase)
     plot_lambdas(frame, out / "lambda.png", phase)
-    print(f"{phase}: {len(runs)} finished runs -> {out}/summary.md, per_seed.md, curves.png, lambda.png")
+    print(f"{phase}: {len(runs)} finished runs -> {out}/summary.md, per_seed.md, per_task.md, curves.png, lambda.png")
     return runs
 
 
