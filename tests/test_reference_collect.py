@@ -141,6 +141,7 @@ def test_the_docs_show_the_committed_phase_1_runs(reference_collect, monkeypatch
     page = (REPO / "docs/results/reference_budget.md").read_text()
     for task in runs["task"].unique():
         assert reference_collect.task_table(runs, task) in page, f"the docs page's {task} table is out of date"
+    assert reference_collect.iqm_table(runs) in page, "the docs page's IQM table is out of date"
     core = runs[runs.config.isin(reference_collect.CORE_CONFIGS)]
     assert f"Finished so far: {len(core)} of the 30 runs" in page
     assert f"with {len(core)} of its 30 runs in" in (REPO / "README.md").read_text()

@@ -4,8 +4,9 @@ a per-seed table, a summary table and the figures, all counted in gradient updat
     python results/reference_budget/collect.py                    (from the repository root)
 
 Measures, per run: the final reward as the mean of the last 3 evaluations (20 episodes each), the final evaluation
-over 100 episodes, the mean over the evaluations after update 0 (learning speed), and the updates and CPU seconds
-until an evaluation first reaches the teacher's reward and R_target (1.05 x the teacher's, SymVD's default). Per
+over 100 episodes, the mean over the evaluations after update 0 (learning speed), the updates and CPU seconds
+until an evaluation first reaches the teacher's reward and R_target (1.05 x the teacher's, SymVD's default), and the
+largest change between neighbouring evaluations (how far one 20-episode evaluation can be from the next). Per
 configuration: mean ± standard error over seeds per task and, where a configuration has at least 4 runs, the IQM
 over tasks and seeds with its 95% stratified-bootstrap interval. Figures: reward against updates (mean ± standard
 error over seeds; the dashed line is the teacher's reward), and lambda against updates in small multiples, one
@@ -100,6 +101,7 @@ def per_run(frame: pd.DataFrame, specs) -> pd.DataFrame:
                 "env_steps": int(done["final_step"]),
                 "cpu_s": float(done["cpu_seconds"]),
                 "lambda_final": run["lambda"].iloc[-1],
+                "largest_eval_jump": run["eval_reward"].diff().abs().max(),  # between neighbouring evaluations
                 "demo_episodes_stored": done.get("demo_episodes_stored", math.nan),
             }
         )
@@ -296,6 +298,7 @@ def per_seed_table(runs: pd.DataFrame) -> str:
         "cpu_s_to_target",
         "cpu_s",
         "lambda_final",
+        "largest_eval_jump",
         "demo_episodes_stored",
     ]
     table = runs[columns].sort_values(["task", "config", "seed"])
