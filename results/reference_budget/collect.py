@@ -363,7 +363,7 @@ def task_table(runs: pd.DataFrame, task: str) -> str:
             f"{cell['cpu_s'].mean() / 60:.1f}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
-    teacher = part.groupby("seed")["teacher"].mean()
+    teacher = pd.Series(_teacher_per_seed(part))
     lines.append(f"| teacher (its demonstrations) | {_with_seeds(teacher)} |" + " |" * (len(header) - 2))
     return "\n".join(lines)
 
