@@ -17,7 +17,6 @@ from sb3_symvd.envs import TASK_TABLE, UNCALIBRATED_TEACHER
 from sb3_symvd.experiments import RESULT_COLUMNS, collect, get_preset, plan_runs, sweep
 from sb3_symvd.experiments.cli import main, parse_overrides
 from sb3_symvd.experiments.configs import TASKS
-from sb3_symvd.experiments.runs import build_model, make_env
 from sb3_symvd.experiments.plotting import (
     COLORS,
     aggregate_iqm,
@@ -32,6 +31,7 @@ from sb3_symvd.experiments.plotting import (
     shared_budget,
     task_order,
 )
+from sb3_symvd.experiments.runs import build_model, make_env
 from sb3_symvd.experiments.stats import (
     aggregate,
     iqm,
@@ -294,6 +294,8 @@ def test_per_seed_table_gives_each_seeds_final_and_mean_over_evaluations(tmp_pat
 def test_a_single_seed_is_printed_without_a_spread():
     assert mean_se_text(np.array([0.4])) == "0.40 (n=1, no spread)"
     assert mean_se_text(np.array([0.2, 0.4])) == "0.30 ± 0.10 (n=2)" and mean_se_text(np.array([])) == "–"
+    assert mean_se_text(np.array([0.2, np.nan, 0.4]), show_n=False) == "0.30 ± 0.10"
+    assert mean_se_text(np.array([0.4]), show_n=False) == "0.40"
     one_seed = small_results()
     one_seed = one_seed[one_seed.seed == one_seed.seed.min()]
     table = results_table(one_seed)

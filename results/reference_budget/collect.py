@@ -320,18 +320,12 @@ def _seed_values(values: pd.Series, fmt: str, sep: str) -> str:
     return sep.join("–" if math.isnan(v) else fmt.format(v) for v in values)
 
 
-def _mean_se(values: pd.Series) -> str:
-    """``"0.38 ± 0.03"``: mean ± standard error over the seeds; one seed alone has no spread to show: ``"0.40"``."""
-    values = values.dropna()
-    if len(values) == 1:
-        return f"{values.iloc[0]:.2f}"
-    return f"{values.mean():.2f} ± {standard_error(values.to_numpy()):.2f}"
-
-
 def _with_seeds(values: pd.Series) -> str:
-    """``"0.38 ± 0.03 (0.42, 0.35)"``: :func:`_mean_se`, then each seed's value (``"0.40"`` for one seed)."""
+    """``"0.38 ± 0.03 (0.42, 0.35)"``: mean ± standard error, then each seed's value (``"0.40"`` for one seed)."""
     values = values.dropna()
-    return _mean_se(values) + (f" ({_seed_values(values, '{:.2f}', ', ')})" if len(values) > 1 else "")
+    return mean_se_text(values.to_numpy(), show_n=False) + (
+        f" ({_seed_values(values, '{:.2f}', ', ')})" if len(values) > 1 else ""
+    )
 
 
 def task_table(runs: pd.DataFrame, task: str) -> str:
@@ -357,7 +351,7 @@ def task_table(runs: pd.DataFrame, task: str) -> str:
             f"`{config}`{control}",
             _with_seeds(cell["final"]),
             _with_seeds(cell["final_100"]),
-            _mean_se(cell["mean_over_evals"]),
+            mean_se_text(cell["mean_over_evals"].to_numpy(), show_n=False),
             _seed_values(cell["updates_to_teacher"], "{:,.0f}", " / ") + " updates",
             lambdas,
             f"{cell['cpu_s'].mean() / 60:.1f}",

@@ -26,15 +26,18 @@ def standard_error(values: np.ndarray) -> float:
     return float(np.std(values, ddof=1) / np.sqrt(values.size)) if values.size > 1 else 0.0
 
 
-def mean_se_text(values: np.ndarray, digits: int = 2) -> str:
+def mean_se_text(values: np.ndarray, digits: int = 2, show_n: bool = True) -> str:
     """``"0.40 ± 0.05 (n=3)"``: mean ± standard error over seeds; a single seed has no spread to show:
-    ``"0.40 (n=1, no spread)"``; no value: ``"–"``."""
+    ``"0.40 (n=1, no spread)"``; no value: ``"–"``. With ``show_n=False`` (for tables that list the seeds beside
+    it): ``"0.40 ± 0.05"`` and ``"0.40"``. Missing values (NaN) are left out."""
     values = np.asarray(values, dtype=float)
+    values = values[~np.isnan(values)]
     if values.size == 0:
         return "–"
     if values.size == 1:
-        return f"{values.mean():.{digits}f} (n=1, no spread)"
-    return f"{values.mean():.{digits}f} ± {standard_error(values):.{digits}f} (n={values.size})"
+        return f"{values.mean():.{digits}f}" + (" (n=1, no spread)" if show_n else "")
+    text = f"{values.mean():.{digits}f} ± {standard_error(values):.{digits}f}"
+    return text + (f" (n={values.size})" if show_n else "")
 
 
 def iqm(values: np.ndarray, axis: int | None = None) -> float | np.ndarray:
