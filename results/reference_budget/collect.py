@@ -295,6 +295,7 @@ def per_seed_table(runs: pd.DataFrame) -> str:
         "teacher",
         "updates_to_teacher",
         "updates_to_target",
+        "cpu_s_to_teacher",
         "cpu_s_to_target",
         "cpu_s",
         "lambda_final",
