@@ -125,6 +125,18 @@ def test_ahead_needs_every_task_on_its_side(reference_collect):
 REPO = SCRIPT.parents[2]
 
 
+def test_the_resolution_of_the_rule_grows_with_the_difference_and_rarely_reads_noise(reference_collect):
+    rate = reference_collect.detection_rate
+    assert rate(0.0, 0.2, seeds=5, tasks=2, level=0.5, sims=100) <= 0.1  # no difference: rarely "ahead"
+    assert rate(0.8, 0.05, seeds=3, tasks=2, level=0.5, sims=20) == 1.0  # far apart, little spread: always
+    assert rate(0.2, 0.2, seeds=3, tasks=2, level=0.5, sims=100) < rate(0.2, 0.2, seeds=5, tasks=2, level=0.5, sims=100)
+    finals = {c: [0.3, 0.5, 0.7] for c in reference_collect.CORE_CONFIGS}
+    runs = pd.concat([_runs(finals), _runs(finals, task="object_picking")], ignore_index=True)
+    table = reference_collect.resolution_table(runs, seed_counts=(3,), differences=(0.0, 0.4))
+    assert "pooled standard deviation of the final reward, 30 runs of 10 task-configuration cells): 0.20" in table
+    assert table.splitlines()[-1].startswith("| 3 | ")
+
+
 def test_the_docs_show_the_committed_phase_1_runs(reference_collect, monkeypatch):
     """per_run.csv is what the committed run folders give, and the docs page shows its tables and its run count:
     merging finished runs without running collect.py and updating the page fails here."""
@@ -142,6 +154,7 @@ def test_the_docs_show_the_committed_phase_1_runs(reference_collect, monkeypatch
     for task in runs["task"].unique():
         assert reference_collect.task_table(runs, task) in page, f"the docs page's {task} table is out of date"
     assert reference_collect.iqm_table(runs) in page, "the docs page's IQM table is out of date"
+    assert reference_collect.resolution_table(runs) in page, "the docs page's resolution table is out of date"
     core = runs[runs.config.isin(reference_collect.CORE_CONFIGS)]
     assert f"Finished so far: {len(core)} of the 30 runs" in page
     assert f"with {len(core)} of its 30 runs in" in (REPO / "README.md").read_text()

@@ -10,7 +10,8 @@ largest change between neighbouring evaluations (how far one 20-episode evaluati
 configuration: mean ± standard error over seeds per task and, where a configuration has at least 4 runs, the IQM
 over tasks and seeds with its 95% stratified-bootstrap interval. Figures: reward against updates (mean ± standard
 error over seeds; the dashed line is the teacher's reward), and lambda against updates in small multiples, one
-panel per configuration, one thin line per seed.
+panel per configuration, one thin line per seed. Phase 1's summary also says what the decision rule can resolve:
+the chance that it orders two configurations, simulated at the spread between seeds its runs show.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from sb3_symvd.experiments import collect, get_preset, plan_runs  # noqa: E402
@@ -60,6 +62,8 @@ COMPARISONS = [
     ("symvd_demo_bc", "symvd", "BC on the demonstration rows, against the mask there"),
 ]
 MIN_RUNS_FOR_COMPARISON = 3  # P(A > B) from fewer runs a side is 0, 1/2 or 1 and says nothing
+SIMULATIONS = 200  # simulated comparisons per cell of the resolution table
+RESOLVED_DIFFERENCES = (0.0, 0.1, 0.2, 0.3, 0.4)  # true differences in mean final reward the resolution table shows
 MORE_SEEDS_MARGIN = 0.35  # configurations ending closer than this after 3 seeds get 5 (the protocol, fixed in advance)
 #: The decision of what a user should use (issue item 6), fixed when only seed 0 had finished: the five core
 #: configurations of phase 1, the distilling ones among them with the ``distill`` mode each would make the default of
@@ -237,9 +241,52 @@ def ahead(runs: pd.DataFrame, a: str, b: str) -> bool | None:
     sizes = [side.size for pair in scores.values() for side in pair]
     if len(scores) < runs["task"].nunique() or min(sizes) < MIN_RUNS_FOR_COMPARISON:
         return None
-    xs, ys = [x for x, _ in scores.values()], [y for _, y in scores.values()]
-    _, low, _ = probability_of_improvement(xs, ys)
+    return ahead_on_scores([x for x, _ in scores.values()], [y for _, y in scores.values()])
+
+
+def ahead_on_scores(xs: list[np.ndarray], ys: list[np.ndarray], seed: int = 0) -> bool:
+    """The rule of :func:`ahead` on per-task final rewards (``xs[i]``: A's runs on task ``i``, ``ys[i]``: B's)."""
+    _, low, _ = probability_of_improvement(xs, ys, seed=seed)
     return bool(low > 0.5) and all(probability_of_improvement([x], [y])[0] >= 0.5 for x, y in zip(xs, ys))
+
+
+def detection_rate(
+    difference: float, sd: float, seeds: int, tasks: int, level: float, sims: int = SIMULATIONS
+) -> float:
+    """The chance that :func:`ahead_on_scores` reads A ahead of B when, on each of ``tasks`` tasks, ``seeds`` runs a
+    side score ``N(level + difference / 2, sd)`` and ``N(level - difference / 2, sd)``, clipped to [0, 1]: the power
+    of the decision rule at ``difference > 0``, its false-positive rate at 0. Seeded: the same call, the same rate."""
+    rng = np.random.default_rng(0)
+    hits = 0
+    for sim in range(sims):
+        xs = [np.clip(rng.normal(level + difference / 2, sd, seeds), 0, 1) for _ in range(tasks)]
+        ys = [np.clip(rng.normal(level - difference / 2, sd, seeds), 0, 1) for _ in range(tasks)]
+        hits += ahead_on_scores(xs, ys, seed=sim)
+    return hits / sims
+
+
+def resolution_table(runs: pd.DataFrame, seed_counts=(3, 5), differences=RESOLVED_DIFFERENCES) -> str:
+    """What the decision rule can resolve among the core configurations: per number of seeds a task, the chance of
+    reading A ahead of B at each true difference in mean final reward, with the spread between seeds measured on
+    these runs (the pooled within-cell standard deviation of the core configurations' final rewards) and their mean
+    final reward as the level. Normal scores understate a run that either works or does not (a spread of two
+    modes), so these rates are optimistic for such a configuration."""
+    core = runs[runs.config.isin(CORE_CONFIGS)]
+    cells = core.groupby(["task", "config"])["final"]
+    dof = cells.count() - 1
+    sd = float(np.sqrt((dof * cells.var(ddof=1)).sum() / dof.sum()))
+    level, tasks = float(core["final"].mean()), core["task"].nunique()
+    header = ["seeds a task", *[f"difference {d:.1f}" + (" (false positive)" if d == 0 else "") for d in differences]]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for seeds in seed_counts:
+        rates = [detection_rate(d, sd, seeds, tasks, level) for d in differences]
+        lines.append("| " + " | ".join([str(seeds), *[f"{rate:.2f}" for rate in rates]]) + " |")
+    n_tasks = f"{tasks} task" + ("s" if tasks > 1 else "")
+    return (
+        f"Spread between seeds (pooled standard deviation of the final reward, {len(core)} runs of "
+        f"{cells.ngroups} task-configuration cells): {sd:.2f}; mean final reward {level:.2f}; {n_tasks}; {SIMULATIONS} "
+        "simulated comparisons a cell.\n\n" + "\n".join(lines)
+    )
 
 
 def decision(runs: pd.DataFrame) -> list[str]:
@@ -478,6 +525,15 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
             "is wide, and an interval of one point (every resample agrees) is not certainty.",
             "",
             comparisons,
+            "",
+        ]
+    if set(CORE_CONFIGS) <= set(runs["config"]):
+        text += [
+            "Resolution: the chance that the decision rule's test (`ahead`) reads A ahead of B for a true difference "
+            "in mean final reward (collect.py `resolution_table`; normal scores with the spread between seeds "
+            "measured here):",
+            "",
+            resolution_table(runs),
             "",
         ]
     reading = decision(runs)
