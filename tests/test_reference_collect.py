@@ -137,6 +137,15 @@ def test_the_resolution_of_the_rule_grows_with_the_difference_and_rarely_reads_n
     assert table.splitlines()[-1].startswith("| 3 | ")
 
 
+def test_the_generated_blocks_are_filled_in_and_the_prose_is_kept(reference_collect):
+    page = "Intro.\n<!-- collect.py: t -->\nold\n<!-- /collect.py: t -->\nProse after.\n"
+    filled = reference_collect.fill_blocks(page, {"t": "| new |"})
+    assert filled == "Intro.\n<!-- collect.py: t -->\n\n| new |\n\n<!-- /collect.py: t -->\nProse after.\n"
+    assert reference_collect.fill_blocks(filled, {"t": "| new |"}) == filled  # filling twice changes nothing
+    with pytest.raises(ValueError, match="exactly one '<!-- collect.py: other -->'"):
+        reference_collect.fill_blocks(page, {"other": "x"})
+
+
 def test_the_docs_show_the_committed_phase_1_runs(reference_collect, monkeypatch):
     """per_run.csv is what the committed run folders give, and the docs page shows its tables and its run count:
     merging finished runs without running collect.py and updating the page fails here."""
@@ -151,10 +160,8 @@ def test_the_docs_show_the_committed_phase_1_runs(reference_collect, monkeypatch
         check_dtype=False,
     )
     page = (REPO / "docs/results/reference_budget.md").read_text()
-    for task in runs["task"].unique():
-        assert reference_collect.task_table(runs, task) in page, f"the docs page's {task} table is out of date"
-    assert reference_collect.iqm_table(runs) in page, "the docs page's IQM table is out of date"
-    assert reference_collect.resolution_table(runs) in page, "the docs page's resolution table is out of date"
+    filled = reference_collect.fill_blocks(page, reference_collect.docs_blocks(runs))
+    assert filled == page, "the docs page's tables are out of date: run collect.py --phases phase1 --docs"
     core = runs[runs.config.isin(reference_collect.CORE_CONFIGS)]
     assert f"Finished so far: {len(core)} of the 30 runs" in page
     assert f"with {len(core)} of its 30 runs in" in (REPO / "README.md").read_text()

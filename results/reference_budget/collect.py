@@ -2,6 +2,7 @@
 a per-seed table, a summary table and the figures, all counted in gradient updates.
 
     python results/reference_budget/collect.py                    (from the repository root)
+    python results/reference_budget/collect.py --phases phase1 --docs   (and fill in the docs page's tables)
 
 Measures, per run: the final reward as the mean of the last 3 evaluations (20 episodes each), the final evaluation
 over 100 episodes, the mean over the evaluations after update 0 (learning speed), the updates and CPU seconds
@@ -40,6 +41,7 @@ from sb3_symvd.experiments.stats import (  # noqa: E402
 )
 
 ROOT = Path("results/reference_budget")
+DOCS_PAGE = Path("docs/results/reference_budget.md")  # its generated blocks: see fill_blocks
 #: phase (its output folder) -> (folder of its runs, experiments, tasks, preset overrides)
 PHASES = {
     "phase0": ("phase0", ("reference_phase0",), ["block_pulling"], {"total_timesteps": 15_000}),
@@ -554,6 +556,27 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
     return runs
 
 
+def docs_blocks(runs: pd.DataFrame) -> dict[str, str]:
+    """Phase 1's generated blocks of :data:`DOCS_PAGE`, by name: the per-task tables, the IQM table and, once every
+    core configuration has runs, the resolution table."""
+    blocks = {"phase1 task tables": task_tables(runs).strip(), "phase1 IQM": iqm_table(runs)}
+    if set(CORE_CONFIGS) <= set(runs["config"]):
+        blocks["phase1 resolution"] = resolution_table(runs)
+    return blocks
+
+
+def fill_blocks(page: str, blocks: dict[str, str]) -> str:
+    """``page`` with the text between ``<!-- collect.py: NAME -->`` and ``<!-- /collect.py: NAME -->`` replaced by
+    ``blocks[NAME]`` (HTML comments: neither Sphinx nor GitHub shows them); the rest of the page is kept as it is."""
+    for name, content in blocks.items():
+        begin, end = f"<!-- collect.py: {name} -->", f"<!-- /collect.py: {name} -->"
+        if page.count(begin) != 1 or page.count(end) != 1 or page.index(begin) > page.index(end):
+            raise ValueError(f"{DOCS_PAGE} needs exactly one '{begin}' followed by one '{end}' to fill in")
+        head, rest = page.split(begin)
+        page = head + begin + "\n\n" + content + "\n\n" + end + rest.split(end)[1]
+    return page
+
+
 def configs_needing_seeds(runs: pd.DataFrame, configs, margin: float, seeds: int) -> dict[str, list[str]]:
     """Per task whose ``configs`` all have ``seeds`` finished seeds: the configurations whose final reward (mean over
     seeds of the last 3 evaluations) lies within ``margin`` of another's, which the protocol gives more seeds."""
@@ -580,6 +603,11 @@ def main() -> None:
         help="print, per task, phase 1's configurations (experiment reference) that end within 0.35 of another "
         "after 3 seeds ('<task> <config>...' lines), which the protocol runs to 5 seeds; writes nothing",
     )
+    parser.add_argument(
+        "--docs",
+        action="store_true",
+        help=f"also write phase 1's tables into the generated blocks of {DOCS_PAGE} (the rest of the page is kept)",
+    )
     args = parser.parse_args()
     if args.more_seeds:
         _, experiments, tasks, _ = PHASES["phase1"]
@@ -591,7 +619,10 @@ def main() -> None:
             print(task, *names)
         return
     for phase in args.phases:
-        collect_phase(phase, args.seeds)
+        runs = collect_phase(phase, args.seeds)
+        if args.docs and phase == "phase1" and runs is not None:
+            DOCS_PAGE.write_text(fill_blocks(DOCS_PAGE.read_text(), docs_blocks(runs)))
+            print(f"phase1: tables -> {DOCS_PAGE} (its prose and run counts are yours to update)")
 
 
 if __name__ == "__main__":
