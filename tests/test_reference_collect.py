@@ -137,6 +137,16 @@ def test_the_resolution_of_the_rule_grows_with_the_difference_and_rarely_reads_n
     assert table.splitlines()[-1].startswith("| 3 | ")
 
 
+def test_a_decision_is_provisional_while_the_seed_rule_has_seeds_to_come(reference_collect):
+    close = {c: [0.4, 0.5, 0.6] for c in reference_collect.CORE_CONFIGS}  # all within 0.35: all get seeds 3-4
+    runs = _runs(close)
+    assert reference_collect.seeds_to_come(runs) == {"block_pulling": list(reference_collect.CORE_CONFIGS)}
+    more = _runs({c: [0.4, 0.5, 0.6, 0.9, 0.9] for c in reference_collect.CORE_CONFIGS})
+    assert reference_collect.seeds_to_come(more) == {}  # seeds 3-4 in (their values do not reopen the rule)
+    apart = dict(close, equi_sac=[1.0, 1.0, 1.0], naive=[0.0, 0.0, 0.0])
+    assert reference_collect.seeds_to_come(_runs(apart))["block_pulling"] == ["naive_equi", "symvd", "orbit_planar"]
+
+
 def test_the_generated_blocks_are_filled_in_and_the_prose_is_kept(reference_collect):
     page = "Intro.\n<!-- collect.py: t -->\nold\n<!-- /collect.py: t -->\nProse after.\n"
     filled = reference_collect.fill_blocks(page, {"t": "| new |"})
@@ -160,9 +170,16 @@ def test_the_docs_show_the_committed_phase_1_runs(reference_collect, monkeypatch
         check_dtype=False,
     )
     page = (REPO / "docs/results/reference_budget.md").read_text()
-    filled = reference_collect.fill_blocks(page, reference_collect.docs_blocks(runs))
-    assert filled == page, "the docs page's tables are out of date: run collect.py --phases phase1 --docs"
+    blocks = reference_collect.docs_blocks(runs)
+    for path, names in reference_collect.DOCS_PAGES.items():
+        text = (REPO / path).read_text()
+        filled = reference_collect.fill_blocks(text, {name: blocks[name] for name in names})
+        assert filled == text, f"{path}'s tables are out of date: run collect.py --phases phase1 --docs"
     core = runs[runs.config.isin(reference_collect.CORE_CONFIGS)]
-    assert f"Finished so far: {len(core)} of the 30 runs" in page
-    assert f"with {len(core)} of its 30 runs in" in (REPO / "README.md").read_text()
-    assert f"({len(core)} of its 30 runs so far" in (REPO / "docs/modules/symvd_sac.md").read_text()
+    seed_rule = reference_collect.configs_needing_seeds(
+        core[core.seed < 3], reference_collect.CORE_CONFIGS, reference_collect.MORE_SEEDS_MARGIN, 3
+    )
+    planned = 30 + 2 * sum(len(configs) for configs in seed_rule.values())  # 3 seeds, then the seed rule's 3 and 4
+    assert f"Finished so far: {len(core)} of the {planned} runs" in page
+    assert f"with {len(core)} of its {planned} runs in" in (REPO / "README.md").read_text()
+    assert f"({len(core)} of its {planned} runs so far" in (REPO / "docs/modules/symvd_sac.md").read_text()

@@ -41,7 +41,11 @@ from sb3_symvd.experiments.stats import (  # noqa: E402
 )
 
 ROOT = Path("results/reference_budget")
-DOCS_PAGE = Path("docs/results/reference_budget.md")  # its generated blocks: see fill_blocks
+#: the pages with generated blocks of phase 1 (see fill_blocks), each with the names of its blocks
+DOCS_PAGES = {
+    Path("docs/results/reference_budget.md"): ("phase1 task tables", "phase1 IQM", "phase1 resolution"),
+    Path("README.md"): ("phase1 IQM",),
+}
 #: phase (its output folder) -> (folder of its runs, experiments, tasks, preset overrides)
 PHASES = {
     "phase0": ("phase0", ("reference_phase0",), ["block_pulling"], {"total_timesteps": 15_000}),
@@ -540,9 +544,11 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
         ]
     reading = decision(runs)
     if reading:
+        pending = "; ".join(f"{task.replace('_', ' ')}: {', '.join(c)}" for task, c in seeds_to_come(runs).items())
+        state = f", provisional: the seed rule's seeds 3 and 4 are still to come ({pending})" if pending else ""
         text += [
-            "Decision (the rule fixed before the seeds it decides, collect.py `decision`): A is ahead of B when the "
-            "95% interval of P(A > B), tasks averaged, lies above 0.5 and P(A > B) >= 0.5 on each task.",
+            f"Decision{state} (the rule fixed before the seeds it decides, collect.py `decision`): A is ahead of B "
+            "when the 95% interval of P(A > B), tasks averaged, lies above 0.5 and P(A > B) >= 0.5 on each task.",
             "",
             *[f"- {line}" for line in reading],
             "",
@@ -557,7 +563,7 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
 
 
 def docs_blocks(runs: pd.DataFrame) -> dict[str, str]:
-    """Phase 1's generated blocks of :data:`DOCS_PAGE`, by name: the per-task tables, the IQM table and, once every
+    """Phase 1's generated blocks of :data:`DOCS_PAGES`, by name: the per-task tables, the IQM table and, once every
     core configuration has runs, the resolution table."""
     blocks = {"phase1 task tables": task_tables(runs).strip(), "phase1 IQM": iqm_table(runs)}
     if set(CORE_CONFIGS) <= set(runs["config"]):
@@ -571,7 +577,7 @@ def fill_blocks(page: str, blocks: dict[str, str]) -> str:
     for name, content in blocks.items():
         begin, end = f"<!-- collect.py: {name} -->", f"<!-- /collect.py: {name} -->"
         if page.count(begin) != 1 or page.count(end) != 1 or page.index(begin) > page.index(end):
-            raise ValueError(f"{DOCS_PAGE} needs exactly one '{begin}' followed by one '{end}' to fill in")
+            raise ValueError(f"the page needs exactly one '{begin}' followed by one '{end}' to fill in")
         head, rest = page.split(begin)
         page = head + begin + "\n\n" + content + "\n\n" + end + rest.split(end)[1]
     return page
@@ -593,6 +599,15 @@ def configs_needing_seeds(runs: pd.DataFrame, configs, margin: float, seeds: int
     return needing
 
 
+def seeds_to_come(runs: pd.DataFrame) -> dict[str, list[str]]:
+    """Per task, the core configurations that the seed rule (:func:`configs_needing_seeds` on seeds 0-2) gives seeds
+    3 and 4 and that do not have both finished yet."""
+    needing = configs_needing_seeds(runs[runs.seed < 3], CORE_CONFIGS, MORE_SEEDS_MARGIN, 3)
+    seeds = runs.groupby(["task", "config"])["seed"].nunique()
+    pending = {task: [c for c in configs if seeds.get((task, c), 0) < 5] for task, configs in needing.items()}
+    return {task: configs for task, configs in pending.items() if configs}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--phases", nargs="+", default=list(PHASES), choices=list(PHASES))
@@ -606,7 +621,8 @@ def main() -> None:
     parser.add_argument(
         "--docs",
         action="store_true",
-        help=f"also write phase 1's tables into the generated blocks of {DOCS_PAGE} (the rest of the page is kept)",
+        help="also write phase 1's tables into the generated blocks of "
+        f"{', '.join(map(str, DOCS_PAGES))} (the rest of each page is kept)",
     )
     args = parser.parse_args()
     if args.more_seeds:
@@ -621,8 +637,12 @@ def main() -> None:
     for phase in args.phases:
         runs = collect_phase(phase, args.seeds)
         if args.docs and phase == "phase1" and runs is not None:
-            DOCS_PAGE.write_text(fill_blocks(DOCS_PAGE.read_text(), docs_blocks(runs)))
-            print(f"phase1: tables -> {DOCS_PAGE} (its prose and run counts are yours to update)")
+            blocks = docs_blocks(runs)
+            for page, names in DOCS_PAGES.items():
+                page.write_text(fill_blocks(page.read_text(), {name: blocks[name] for name in names if name in blocks}))
+            print(
+                f"phase1: tables -> {', '.join(map(str, DOCS_PAGES))} (their prose and run counts are yours to update)"
+            )
 
 
 if __name__ == "__main__":
