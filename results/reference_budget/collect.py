@@ -2,7 +2,7 @@
 a per-seed table, a summary table and the figures, all counted in gradient updates.
 
     python results/reference_budget/collect.py                    (from the repository root)
-    python results/reference_budget/collect.py --phases phase1 --docs   (and fill in the docs page's tables)
+    python results/reference_budget/collect.py --phases phase1 --docs   (and fill in the tables of DOCS_PAGES)
 
 Measures, per run: the final reward as the mean of the last 3 evaluations (20 episodes each), the final evaluation
 over 100 episodes, the mean over the evaluations after update 0 (learning speed), the updates and CPU seconds
