@@ -170,11 +170,8 @@ def test_the_docs_show_the_committed_phase_1_runs(reference_collect, monkeypatch
         check_dtype=False,
     )
     page = (REPO / "docs/results/reference_budget.md").read_text()
-    blocks = reference_collect.docs_blocks(runs)
-    for path, names in reference_collect.DOCS_PAGES.items():
-        text = (REPO / path).read_text()
-        filled = reference_collect.fill_blocks(text, {name: blocks[name] for name in names})
-        assert filled == text, f"{path}'s tables are out of date: run collect.py --phases phase1 --docs"
+    for path, filled in reference_collect.filled_pages("phase1", reference_collect.generated_tables(runs)).items():
+        assert filled == path.read_text(), f"{path}'s tables are out of date: run collect.py --phases phase1 --docs"
     core = runs[runs.config.isin(reference_collect.CORE_CONFIGS)]
     seed_rule = reference_collect.configs_needing_seeds(
         core[core.seed < 3], reference_collect.CORE_CONFIGS, reference_collect.MORE_SEEDS_MARGIN, 3

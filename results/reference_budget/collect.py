@@ -41,7 +41,8 @@ from sb3_symvd.experiments.stats import (  # noqa: E402
 )
 
 ROOT = Path("results/reference_budget")
-#: the pages with generated blocks of phase 1 (see fill_blocks), each with the names of its blocks
+#: the pages with generated blocks (see fill_blocks), each with the names of its blocks: "<phase> <table>", a table
+#: of :func:`generated_tables`
 DOCS_PAGES = {
     Path("docs/results/reference_budget.md"): ("phase1 task tables", "phase1 IQM", "phase1 resolution"),
     Path("README.md"): ("phase1 IQM",),
@@ -506,7 +507,9 @@ def load_phase(phase: str, seeds: int) -> tuple[dict[str, pd.DataFrame], list]:
     return frames, specs
 
 
-def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
+def collect_phase(phase: str, seeds: int, docs: bool = False) -> pd.DataFrame | None:
+    """Write ``phase``'s CSVs, tables and figures from its committed runs; with ``docs``, also fill its generated
+    blocks in :data:`DOCS_PAGES`. Returns the per-run table (None before any run has finished)."""
     experiments = PHASES[phase][1]
     frames, specs = load_phase(phase, seeds)
     if not frames:
@@ -519,10 +522,10 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
     frame = pd.concat(frames.values(), ignore_index=True)
     runs = per_run(frame, specs)
     runs.to_csv(out / "per_run.csv", index=False)
+    tables = generated_tables(runs)
     text = [f"# {phase}: {', '.join(experiments)} ({len(runs)} finished runs)", "", summary_table(runs), ""]
-    iqm = iqm_table(runs)
-    if iqm:
-        text += ["IQM over tasks and seeds (configurations with at least 4 runs):", "", iqm, ""]
+    if tables["IQM"]:
+        text += ["IQM over tasks and seeds (configurations with at least 4 runs):", "", tables["IQM"], ""]
     comparisons = comparisons_table(runs)
     if comparisons:
         text += [
@@ -533,13 +536,13 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
             comparisons,
             "",
         ]
-    if set(CORE_CONFIGS) <= set(runs["config"]):
+    if "resolution" in tables:
         text += [
             "Resolution: the chance that the decision rule's test (`ahead`) reads A ahead of B for a true difference "
             "in mean final reward (collect.py `resolution_table`; normal scores with the spread between seeds "
             "measured here):",
             "",
-            resolution_table(runs),
+            tables["resolution"],
             "",
         ]
     reading = decision(runs)
@@ -555,20 +558,38 @@ def collect_phase(phase: str, seeds: int) -> pd.DataFrame | None:
         ]
     (out / "summary.md").write_text("\n".join(text))
     (out / "per_seed.md").write_text(per_seed_table(runs) + "\n")
-    (out / "per_task.md").write_text(task_tables(runs))
+    (out / "per_task.md").write_text(tables["task tables"] + "\n")
     plot_curves(frame, runs, out / "curves.png", phase)
     plot_lambdas(frame, out / "lambda.png", phase)
     print(f"{phase}: {len(runs)} finished runs -> {out}/summary.md, per_seed.md, per_task.md, curves.png, lambda.png")
+    pages = filled_pages(phase, tables) if docs else {}
+    for page, page_text in pages.items():
+        page.write_text(page_text)
+    if pages:
+        print(f"{phase}: its tables -> {', '.join(map(str, pages))} (the prose and run counts are yours)")
     return runs
 
 
-def docs_blocks(runs: pd.DataFrame) -> dict[str, str]:
-    """Phase 1's generated blocks of :data:`DOCS_PAGES`, by name: the per-task tables, the IQM table and, once every
-    core configuration has runs, the resolution table."""
-    blocks = {"phase1 task tables": task_tables(runs).strip(), "phase1 IQM": iqm_table(runs)}
+def generated_tables(runs: pd.DataFrame) -> dict[str, str]:
+    """A phase's tables that ``per_task.md``, ``summary.md`` and the docs share, by name: "task tables" (every task's
+    :func:`task_table`), "IQM" (empty below 4 runs a configuration) and, once every core configuration has runs,
+    "resolution"."""
+    tables = {"task tables": task_tables(runs).strip(), "IQM": iqm_table(runs)}
     if set(CORE_CONFIGS) <= set(runs["config"]):
-        blocks["phase1 resolution"] = resolution_table(runs)
-    return blocks
+        tables["resolution"] = resolution_table(runs)
+    return tables
+
+
+def filled_pages(phase: str, tables: dict[str, str]) -> dict[Path, str]:
+    """The pages of :data:`DOCS_PAGES` with blocks of ``phase`` (``"<phase> <table>"``), each with those blocks filled
+    in from ``tables`` (a page's block of a table the phase lacks is a KeyError: the page promises it)."""
+    prefix = f"{phase} "
+    pages = {}
+    for page, names in DOCS_PAGES.items():
+        blocks = {name: tables[name.removeprefix(prefix)] for name in names if name.startswith(prefix)}
+        if blocks:
+            pages[page] = fill_blocks(page.read_text(), blocks)
+    return pages
 
 
 def fill_blocks(page: str, blocks: dict[str, str]) -> str:
@@ -621,7 +642,7 @@ def main() -> None:
     parser.add_argument(
         "--docs",
         action="store_true",
-        help="also write phase 1's tables into the generated blocks of "
+        help="also write each phase's tables into its generated blocks of "
         f"{', '.join(map(str, DOCS_PAGES))} (the rest of each page is kept)",
     )
     args = parser.parse_args()
@@ -635,14 +656,7 @@ def main() -> None:
             print(task, *names)
         return
     for phase in args.phases:
-        runs = collect_phase(phase, args.seeds)
-        if args.docs and phase == "phase1" and runs is not None:
-            blocks = docs_blocks(runs)
-            for page, names in DOCS_PAGES.items():
-                page.write_text(fill_blocks(page.read_text(), {name: blocks[name] for name in names if name in blocks}))
-            print(
-                f"phase1: tables -> {', '.join(map(str, DOCS_PAGES))} (their prose and run counts are yours to update)"
-            )
+        collect_phase(phase, args.seeds, docs=args.docs)
 
 
 if __name__ == "__main__":
